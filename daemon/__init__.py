@@ -1,0 +1,1 @@
+"""The live daemon, replay, alerts and the `quadfdi` command line."""

@@ -1,0 +1,66 @@
+"""`quadfdi demo`: the simulator streams a faulty flight over loopback UDP while a MAVLink
+listener shows what a ground station receives. (The FDI daemon joins this loop when it lands.)"""
+
+from __future__ import annotations
+
+import math
+import threading
+from pathlib import Path
+from typing import TextIO
+
+from pymavlink import mavutil
+
+from quadfdi.sim.run import simulate
+from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
+from quadfdi.sim.stream import StreamResult, stream_live
+
+
+def demo_scenario(duration: float) -> Scenario:
+    """A noisy, windy sines flight with a roll fault at 20 s and a yaw fault at 40 s."""
+    return Scenario.from_dict({
+        "duration_s": duration, "rate_hz": 10, "seed": 7, "reference": QUICK_REFERENCES["sines"],
+        "noise_std": {"z": 0.01, "roll": 0.003, "pitch": 0.003, "yaw": 0.003},
+        "wind": {"force_std_n": 0.2, "torque_std_nm": 0.002, "corr_time_s": 2.0},
+        "faults": [f for f in ({"sensor": "roll", "kind": "abrupt", "onset_s": 20.0, "magnitude": 0.1},
+                               {"sensor": "yaw", "kind": "abrupt", "onset_s": 40.0, "magnitude": -0.15})
+                   if f["onset_s"] < duration],
+    }, source="demo")
+
+
+def _listen(url: str, stop: threading.Event, out: TextIO) -> None:
+    conn = mavutil.mavlink_connection(url)
+    last_second = -1
+    latest: dict[str, object] = {}
+    try:
+        while not stop.is_set():
+            msg = conn.recv_match(type=["ATTITUDE", "ALTITUDE", "ACTUATOR_CONTROL_TARGET"], blocking=True,
+                                  timeout=0.2)
+            if msg is None:
+                continue
+            latest[msg.get_type()] = msg
+            if msg.get_type() == "ATTITUDE" and msg.time_boot_ms // 1000 != last_second and "ALTITUDE" in latest:
+                last_second = msg.time_boot_ms // 1000
+                alt = latest["ALTITUDE"].altitude_relative
+                controls = getattr(latest.get("ACTUATOR_CONTROL_TARGET"), "controls", [math.nan] * 4)
+                out.write(f"t={msg.time_boot_ms / 1000:6.1f}s  sys {msg.get_srcSystem()}  z={alt:6.3f} m  "
+                          f"roll={msg.roll:+.3f} pitch={msg.pitch:+.3f} yaw={msg.yaw:+.3f} rad  "
+                          f"U_z={controls[3]:5.2f} N\n")
+                out.flush()
+    finally:
+        conn.close()
+
+
+def run_demo(speed: float, duration: float, port: int, tlog: Path, out: TextIO) -> StreamResult:
+    """Fly the demo scenario live to 127.0.0.1:port, printing what the listener receives."""
+    scenario = demo_scenario(duration)
+    out.write(f"simulator -> udp 127.0.0.1:{port}; faults: "
+              + ", ".join(f"{f.sensor} {f.kind.value} {f.magnitude:+g} at {f.onset_s:g} s" for f in scenario.faults)
+              + "\n")
+    stop = threading.Event()
+    listener = threading.Thread(target=_listen, args=(f"udpin:127.0.0.1:{port}", stop, out), daemon=True)
+    listener.start()
+    try:
+        return stream_live(simulate(scenario), f"udpout:127.0.0.1:{port}", speed=speed, tlog_path=tlog)
+    finally:
+        stop.set()
+        listener.join(timeout=2.0)

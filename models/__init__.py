@@ -1,0 +1,1 @@
+"""Residual generation (Hammerstein-Wiener) and fault classification: not written yet."""

@@ -1,0 +1,35 @@
+"""Shared fixtures: scenario builders and the path to other people's real logs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from quadfdi.sim.scenario import Scenario
+
+#: The flight description quoted in the simulator issue, verbatim.
+EXAMPLE_SCENARIO = """\
+{ "duration_s": 120, "rate_hz": 10, "seed": 3, "plant": "full",
+  "reference": {"kind": "sines", "amplitude": [1.0, 0.5, 0.5, 0.8],
+                "period_s": [40, 55, 35, 60], "phase": [0, 1.0, 2.0, 0.5], "offset": [2.0, 0, 0, 0]},
+  "noise_std": {"z": 0.01, "roll": 0.003, "pitch": 0.003, "yaw": 0.003},
+  "wind": {"force_std_n": 0.2, "torque_std_nm": 0.002, "corr_time_s": 2.0},
+  "faults": [{"sensor": "roll", "kind": "abrupt", "onset_s": 40.0, "magnitude": 0.1}] }
+"""
+
+
+@pytest.fixture
+def example_file(tmp_path: Path) -> Path:
+    path = tmp_path / "flight.json"
+    path.write_text(EXAMPLE_SCENARIO)
+    return path
+
+
+def scenario(**fields) -> Scenario:
+    """A noise-free, calm 30 s sines flight at 10 Hz with `fields` laid over it."""
+    base = {"duration_s": 30.0, "rate_hz": 10, "seed": 1,
+            "reference": json.loads(EXAMPLE_SCENARIO)["reference"]}
+    base.update(fields)
+    return Scenario.from_dict(base)
