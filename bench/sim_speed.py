@@ -48,8 +48,7 @@ def main() -> None:
             sc = paper(rate)
             wall = best_of(args.repeat, lambda sc=sc: simulate(sc))
             rows.append((f"paper 600 s @ {rate} Hz, simulate", internal_steps(rate) * rate * 600, wall))
-            out = Path(tmp) / "bench.tlog"
-            wall = best_of(args.repeat, lambda sc=sc: write_tlog(simulate(sc), out))
+            wall = best_of(args.repeat, lambda sc=sc: write_tlog(simulate(sc), Path(tmp) / "bench.tlog"))
             rows.append((f"paper 600 s @ {rate} Hz, simulate + tlog", internal_steps(rate) * rate * 600, wall))
         flights = [paper(10, args.batch_duration, seed=i) for i in range(args.batch)]
         t0 = time.perf_counter()

@@ -16,7 +16,7 @@ import click
 from quadfdi.sim.errors import QuadfdiError
 from quadfdi.sim.faults import MOTORS, SENSORS, FaultKind
 from quadfdi.sim.scenario import QUICK_REFERENCES, build_scenario
-from quadfdi.sim.stream import fly
+from quadfdi.sim.stream import FlightSummary, fly
 
 from .demo import run_demo
 
@@ -134,26 +134,25 @@ def sim(scenario: Path | None, reference: str | None, duration: float | None, ra
     summary = fly(sc, sysid=sysid, tlog=tlog, udp=udp, speed=speed,
                   progress=None if as_json else sys.stderr)
     if as_json:
-        click.echo(json.dumps(summary, indent=2))
+        click.echo(json.dumps(summary.to_dict(), indent=2))
     else:
         _print_summary(summary)
-    if summary.get("interrupted"):
+    if summary.interrupted:
         sys.exit(130)
 
 
-def _print_summary(s: dict[str, Any]) -> None:
-    rows = [("flight", f"{s['flight_s']:.1f} s at {s['rate_hz']:g} Hz ({s['samples']} samples)"),
-            ("wall time", f"{s['wall_s']:.2f} s ({s['realtime_factor']:.0f}x real time)")]
-    if s.get("packets"):
-        rows.append(("packets", f"{s['packets']}" + (f" -> {s['tlog']}" if s.get("tlog") else "")))
-    if s.get("truth"):
-        rows.append(("truth", s["truth"]))
-    rmse = s["tracking_rmse"]
-    rows.append(("tracking RMSE", "  ".join(f"{k} {v:.4f}" for k, v in rmse.items()) + "  (m, rad)"))
-    for f in s["faults"]:
+def _print_summary(s: FlightSummary) -> None:
+    rows = [("flight", f"{s.flight_s:.1f} s at {s.rate_hz:g} Hz ({s.samples} samples)"),
+            ("wall time", f"{s.wall_s:.2f} s ({s.realtime_factor:.0f}x real time)")]
+    if s.packets:
+        rows.append(("packets", f"{s.packets}" + (f" -> {s.tlog}" if s.tlog else "")))
+    if s.truth:
+        rows.append(("truth", s.truth))
+    rows.append(("tracking RMSE", "  ".join(f"{k} {v:.4f}" for k, v in s.tracking_rmse.items()) + "  (m, rad)"))
+    for f in s.faults:
         rows.append(("fault", f"{f['sensor']} {f['kind']} {f['magnitude']:g} from {f['onset_s']:g} s"
                      + (f" to {f['end_s']:g} s" if f.get("end_s") is not None else "")))
-    if s.get("interrupted"):
+    if s.interrupted:
         rows.append(("stopped", "by Ctrl-C"))
     width = max(len(k) for k, _ in rows)
     for key, value in rows:

@@ -86,7 +86,8 @@ class QuadParams:
 
 
 # Indices into QuadParams.as_array(), for the compiled code.
-(_M, _IX, _IY, _IZ, _JT, _G, _ARM, _B, _D, _KX, _KY, _KZ, _KPHI, _KTHETA, _KPSI, _OMAX) = range(16)
+(PAR_M, PAR_IX, PAR_IY, PAR_IZ, PAR_JT, PAR_G, PAR_ARM, PAR_B, PAR_D, PAR_KX, PAR_KY, PAR_KZ, PAR_KPHI, PAR_KTHETA,
+ PAR_KPSI, PAR_OMAX) = range(16)
 
 
 @kernel
@@ -97,10 +98,10 @@ def mix(u_cmd, loss, par, out_applied, out_actual, out_speeds):
     the same after per-motor thrust loss (what acts on the airframe) to out_actual, and the four
     rotor speeds to out_speeds.
     """
-    b = par[_B]
-    d = par[_D]
-    arm = par[_ARM]
-    smax = par[_OMAX] * par[_OMAX]
+    b = par[PAR_B]
+    d = par[PAR_D]
+    arm = par[PAR_ARM]
+    smax = par[PAR_OMAX] * par[PAR_OMAX]
     # Squared speeds s_i = c + rp_i + yaw_i: collective, roll/pitch and yaw parts.
     c = u_cmd[0] / (4.0 * b)
     roll = u_cmd[1] / (2.0 * arm * b)
@@ -152,10 +153,10 @@ def derivative(s, u, omega_r, wind, par, full, out):
     wind = [F_north, F_east, F_down (N, world), tau_x, tau_y, tau_z (N m, body)]. full=False is
     the paper's eq. (5): no drag and no gyroscopic term.
     """
-    m = par[_M]
-    ix = par[_IX]
-    iy = par[_IY]
-    iz = par[_IZ]
+    m = par[PAR_M]
+    ix = par[PAR_IX]
+    iy = par[PAR_IY]
+    iz = par[PAR_IZ]
     phi = s[PHI]
     theta = s[THETA]
     psi = s[PSI]
@@ -172,17 +173,17 @@ def derivative(s, u, omega_r, wind, par, full, out):
     # NED acceleration of the thrust (-z body) rotated to the world by the ZYX attitude.
     ax = -(cphi * sth * cpsi + sphi * spsi) * thrust + wind[0] / m
     ay = -(cphi * sth * spsi - sphi * cpsi) * thrust + wind[1] / m
-    az_up = cphi * cth * thrust - par[_G] - wind[2] / m
+    az_up = cphi * cth * thrust - par[PAR_G] - wind[2] / m
     pd = q * r * (iy - iz) / ix + u[1] / ix + wind[3] / ix
     qd = p * r * (iz - ix) / iy + u[2] / iy + wind[4] / iy
     rd = p * q * (ix - iy) / iz + u[3] / iz + wind[5] / iz
     if full:
-        ax -= par[_KX] * s[VX] / m
-        ay -= par[_KY] * s[VY] / m
-        az_up -= par[_KZ] * s[VZ] / m
-        pd += -par[_JT] * q * omega_r / ix - par[_KPHI] * p / ix
-        qd += par[_JT] * p * omega_r / iy - par[_KTHETA] * q / iy
-        rd += -par[_KPSI] * r / iz
+        ax -= par[PAR_KX] * s[VX] / m
+        ay -= par[PAR_KY] * s[VY] / m
+        az_up -= par[PAR_KZ] * s[VZ] / m
+        pd += -par[PAR_JT] * q * omega_r / ix - par[PAR_KPHI] * p / ix
+        qd += par[PAR_JT] * p * omega_r / iy - par[PAR_KTHETA] * q / iy
+        rd += -par[PAR_KPSI] * r / iz
     out[X] = s[VX]
     out[Y] = s[VY]
     out[Z] = s[VZ]
@@ -211,7 +212,7 @@ def specific_force(s, deriv, par, out):
     spsi = math.sin(psi)
     fx = deriv[VX]
     fy = deriv[VY]
-    fz = -deriv[VZ] - par[_G]  # a_down - g
+    fz = -deriv[VZ] - par[PAR_G]  # a_down - g
     # R (body -> NED) for ZYX angles; its transpose takes the world vector into the body.
     out[0] = cth * cpsi * fx + cth * spsi * fy - sth * fz
     out[1] = (sphi * sth * cpsi - cphi * spsi) * fx + (sphi * sth * spsi + cphi * cpsi) * fy + sphi * cth * fz

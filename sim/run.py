@@ -31,6 +31,11 @@ from .noise import (
 from .plant import (
     N_STATE,
     OUTPUTS,
+    PAR_G,
+    PAR_IX,
+    PAR_IY,
+    PAR_IZ,
+    PAR_M,
     PHI,
     PSI,
     THETA,
@@ -123,9 +128,9 @@ def _fly(x0, ref, ref_dot, par, ctrl, full, noise, wind_par, table, rng, n_sub, 
          y_true, y_meas, gyro, rates_true, accel, u_mean, omega_mean, pos_ned, vel_ned):
     """The closed loop; fills the per-sample output arrays (see FlightLog)."""
     n_total = y_true.shape[0] * n_sub
-    m = par[0]
-    g = par[5]
-    inertia = par[1:4].copy()
+    m = par[PAR_M]
+    g = par[PAR_G]
+    inertia = np.array([par[PAR_IX], par[PAR_IY], par[PAR_IZ]])
     k_obs1 = ctrl[13]
     k_obs2 = ctrl[14]
     k_obs3 = ctrl[15]

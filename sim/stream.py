@@ -6,7 +6,7 @@ from __future__ import annotations
 import itertools
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -89,6 +89,27 @@ def stream_live(
     return StreamResult(sent, flight_s, interrupted)
 
 
+@dataclass(frozen=True)
+class FlightSummary:
+    """What `fly` did: the flight, the output written, the speed and how well the loop tracked."""
+
+    flight_s: float
+    rate_hz: float
+    samples: int
+    packets: int
+    wall_s: float
+    realtime_factor: float
+    tlog: str | None
+    truth: str | None
+    tracking_rmse: dict[str, float]
+    faults: list[dict[str, Any]]
+    interrupted: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form printed by `quadfdi sim --json`."""
+        return asdict(self)
+
+
 def fly(
     scenario: Scenario,
     sysid: int = 1,
@@ -96,7 +117,7 @@ def fly(
     udp: str | None = None,
     speed: float = 1.0,
     progress: TextIO | None = None,
-) -> dict[str, Any]:
+) -> FlightSummary:
     """Simulate, then write a tlog and/or stream live; returns a summary of what happened.
 
     With `progress` (a terminal), a live stream shows its flight time once per second.
@@ -120,11 +141,11 @@ def fly(
     else:
         result = StreamResult(0, float(log.t[-1]) if log.n else 0.0)
     wall = time.perf_counter() - started
-    return {
-        "flight_s": result.flight_s, "rate_hz": scenario.rate_hz, "samples": log.n,
-        "packets": result.packets, "wall_s": wall, "realtime_factor": result.flight_s / wall if wall else 0.0,
-        "tlog": str(tlog) if tlog is not None else None,
-        "truth": str(truth_path(tlog)) if tlog is not None else None,
-        "tracking_rmse": log.tracking_rmse(),
-        "faults": [f.to_dict() for f in scenario.faults], "interrupted": result.interrupted,
-    }
+    return FlightSummary(
+        flight_s=result.flight_s, rate_hz=scenario.rate_hz, samples=log.n, packets=result.packets, wall_s=wall,
+        realtime_factor=result.flight_s / wall if wall else 0.0,
+        tlog=str(tlog) if tlog is not None else None,
+        truth=str(truth_path(tlog)) if tlog is not None else None,
+        tracking_rmse=log.tracking_rmse(), faults=[f.to_dict() for f in scenario.faults],
+        interrupted=result.interrupted,
+    )
