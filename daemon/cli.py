@@ -176,3 +176,174 @@ def demo(speed: float, duration: float, port: int, tlog: Path) -> None:
     result = run_demo(speed=speed, duration=duration, port=port, tlog=tlog, out=sys.stdout)
     click.echo(f"demo done in {time.monotonic() - started:.1f} s: {result.packets} packets sent, "
                f"recorded to {tlog}")
+
+
+@main.command()
+@click.argument("data", nargs=-1, type=click.Path(path_type=Path))
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Folder for the model (hw.npz) and the report (identify.json); created if needed.")
+@click.option("--json", "as_json", is_flag=True, help="Print only the JSON report on stdout.")
+@click.option("--sim-paper", is_flag=True,
+              help="Identify from the paper's protocol on the simulator instead of DATA "
+                   "(600 s paper reference at 10 Hz, calm, no noise; halves for estimation and validation).")
+@click.option("--max-nfev", type=click.IntRange(min=0), default=60, show_default=True,
+              help="Simulation-error evaluations per parameter (0: equation-error fit only).")
+def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bool, max_nfev: int) -> None:
+    """Identify the Hammerstein-Wiener model from fault-free flights (tlog or MCAP files) or with
+    --sim-paper, and report the %Fit beside the paper's Table 1.
+
+    The first half of each flight estimates the model, the second half validates it. Data that
+    cannot identify a model (too short, too slow, no control inputs at the tick rate) is refused.
+
+    \b
+    Examples:
+      quadfdi identify --sim-paper --out model/
+      quadfdi identify flight1.tlog flight2.mcap --out model/ --json
+    """
+    import numpy as np
+
+    from quadfdi.models.errors import DataError
+    from quadfdi.models.identify import identify_flights, identify_sim_paper
+
+    from .sources import controlled_flights
+
+    if bool(data) == sim_paper:
+        raise click.UsageError("give DATA files or --sim-paper (one of the two)")
+
+    def progress(message: str) -> None:
+        click.echo(f"identify: {message}", err=True)
+
+    if sim_paper:
+        report = identify_sim_paper(max_nfev=max_nfev, progress=progress)
+    else:
+        flights = []
+        for path in data:
+            progress(f"reading {path}")
+            for sysid, flight in controlled_flights(path).items():
+                span = float(np.sum(np.diff(flight.t)[~flight.reset[1:]])) if flight.n > 1 else 0.0
+                progress(f"{path}: sysid {sysid}: {flight.n} ticks, {span:.1f} s at {flight.rate_hz:.1f} Hz")
+                flights.append(flight)
+        try:
+            report = identify_flights(flights, max_nfev=max_nfev, progress=progress)
+        except DataError as exc:
+            where = str(data[0]) if len(data) == 1 else f"the {len(data)} files together"
+            raise DataError(f"{where}: {exc}") from None
+    model_path, report_path = report.save(out_dir)
+    progress(f"wrote {model_path} and {report_path} ({report.seconds:.1f} s)")
+    click.echo(report.to_json() if as_json else report.table())
+
+
+def _progress(prefix: str):
+    def say(message: str) -> None:
+        click.echo(f"{prefix}: {message}", err=True)
+    return say
+
+
+@main.command()
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Model directory to write (created if needed).")
+@click.option("--seed", type=int, default=7, show_default=True, help="Seed of every generated flight and of training.")
+@click.option("--fault-flights", type=click.IntRange(min=8), default=960, show_default=True,
+              help="Training flights with a sensor fault (90 s each; every kind, sensor and sign).")
+@click.option("--free-flights", type=click.IntRange(min=2), default=240, show_default=True,
+              help="Fault-free training flights (90 s each).")
+@click.option("--baseline", is_flag=True,
+              help="The paper's classifier: 4 inputs (the HW residuals at the shortest horizon), 10 tanh units.")
+@click.option("--paper", is_flag=True,
+              help="Only reproduce the paper's dataset (5 runs x 100 s, +0.1 abrupt faults, random row split) "
+                   "and report its accuracy; writes nothing to --out but the report.")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, baseline: bool, paper: bool,
+          as_json: bool) -> None:
+    """Identify the HW model, fly seeded training flights, train the MLP classifier (L-BFGS; the
+    paper's scaled conjugate gradient is not in torch) with a 70/15/15 split by flight, and write
+    the model directory.
+
+    \b
+    Examples:
+      quadfdi train --out mymodel/
+      quadfdi train --out baseline/ --baseline
+      quadfdi train --out paper/ --paper --json
+    """
+    from quadfdi.models.training import train as run_training
+    from quadfdi.models.training import train_paper
+
+    say = _progress("train")
+    if paper:
+        report = train_paper(seed, say)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "paper.json").write_text(json.dumps(report, indent=2) + "\n")
+        click.echo(json.dumps(report) if as_json else
+                   f"paper protocol: {report['rows']} rows, random row split; accuracy "
+                   + ", ".join(f"{k} {100 * v:.1f} %" for k, v in report["accuracy"].items()))
+        return
+    result = run_training(seed=seed, n_fault=fault_flights, n_free=free_flights, baseline=baseline, progress=say)
+    result.bundle.save(out_dir)
+    say(f"wrote {out_dir} in {result.seconds:.0f} s")
+    summary = {"out": str(out_dir), "seconds": round(result.seconds, 1), "flights": result.flights,
+               "tick_accuracy": result.accuracy, "features": len(result.bundle.features)}
+    click.echo(json.dumps(summary) if as_json else
+               "tick accuracy by flight split: "
+               + ", ".join(f"{k} {100 * v:.1f} %" for k, v in result.accuracy.items()))
+
+
+@main.command()
+@click.option("--suite", required=True, metavar="NAME_OR_DIR",
+              help="Built-in seeded suite (heldout, heldout-kinds, quick) or a folder of scenario files.")
+@click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Model directory (default: the committed default model).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def evaluate(suite: str, model_dir: Path | None, as_json: bool) -> None:
+    """Fly a suite through the same pipeline replay uses and score it against the truth:
+    isolation rate (by size, sensor, kind), detection delay, false alarms per fault-free hour.
+
+    \b
+    Examples:
+      quadfdi evaluate --suite heldout --json
+      quadfdi evaluate --suite my_scenarios/ --model mymodel/
+    """
+    from quadfdi.models.evaluate import evaluate as run_evaluation
+
+    report = run_evaluation(suite, None if model_dir is None else str(model_dir), _progress("evaluate"))
+    click.echo(report.to_json() if as_json else report.table())
+
+
+@main.command()
+@click.argument("flight", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Model directory (default: the committed default model).")
+@click.option("--events", "events_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="Write the events as JSON lines here instead of stdout.")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print the summary as JSON on stdout (the events then need --events).")
+def replay(flight: Path, model_dir: Path | None, events_path: Path | None, as_json: bool) -> None:
+    """Run the detection pipeline on a recorded flight (.tlog, or .mcap with /mavlink/raw) as fast
+    as the CPU goes; events go out as JSON lines, a summary goes to stderr.
+
+    \b
+    Examples:
+      quadfdi replay flight.tlog
+      quadfdi replay flight.tlog --events events.jsonl --json
+    """
+    from quadfdi.models.bundle import Bundle
+    from quadfdi.models.replay import replay as run_replay
+
+    from .sources import open_source
+
+    if as_json and events_path is None:
+        raise click.UsageError("--json prints the summary on stdout: give --events FILE for the events")
+    bundle = Bundle.load(model_dir)
+    source = open_source(flight)
+    out = open(events_path, "w") if events_path is not None else sys.stdout  # noqa: SIM115
+    try:
+        summary = run_replay(bundle, source, lambda e: (out.write(e.to_json() + "\n"), out.flush()),
+                             progress=sys.stderr if sys.stderr.isatty() else None)
+    finally:
+        if out is not sys.stdout:
+            out.close()
+    for line in summary.warnings():
+        click.echo(f"replay: {line}", err=True)
+    if as_json:
+        click.echo(json.dumps(summary.to_dict()))
+    else:
+        click.echo(summary.table(), err=True)

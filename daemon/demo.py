@@ -1,5 +1,7 @@
-"""`quadfdi demo`: the simulator streams a faulty flight over loopback UDP while a MAVLink
-listener shows what a ground station receives. (The FDI daemon joins this loop when it lands.)"""
+"""`quadfdi demo`: the simulator streams a faulty flight over loopback UDP; a MAVLink listener
+feeds what arrives to the detection pipeline (the default model) and prints, once per flight
+second, what it receives and, as they happen, the faults it finds. (The full daemon, with
+STATUSTEXT alerts and MCAP logging, replaces this listener in a later issue.)"""
 
 from __future__ import annotations
 
@@ -10,6 +12,9 @@ from typing import TextIO
 
 from pymavlink import mavutil
 
+from quadfdi.models.bundle import Bundle
+from quadfdi.models.decision import Event, EventKind
+from quadfdi.models.pipeline import Pipeline
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
 from quadfdi.sim.stream import StreamResult, stream_live
@@ -27,16 +32,25 @@ def demo_scenario(duration: float) -> Scenario:
     }, source="demo")
 
 
-def _listen(url: str, stop: threading.Event, out: TextIO) -> None:
+def describe(event: Event) -> str:
+    """The line the demo prints for an event (the daemon's STATUSTEXT wording)."""
+    if event.event is EventKind.FAULT_DETECTED:
+        return f"FDI: {event.fault} sensor fault (p={event.confidence:.2f})"
+    return f"FDI: {event.fault} sensor OK"
+
+
+def _listen(url: str, stop: threading.Event, out: TextIO, pipeline: Pipeline) -> None:
     conn = mavutil.mavlink_connection(url)
     last_second = -1
     latest: dict[str, object] = {}
     try:
         while not stop.is_set():
-            msg = conn.recv_match(type=["ATTITUDE", "ALTITUDE", "ACTUATOR_CONTROL_TARGET"], blocking=True,
-                                  timeout=0.2)
-            if msg is None:
+            msg = conn.recv_match(blocking=True, timeout=0.2)
+            if msg is None or msg.get_type() == "BAD_DATA":
                 continue
+            for event in pipeline.feed(msg):
+                out.write(f"t={event.t:6.1f}s  sys {event.sysid}  >>> {describe(event)}\n")
+                out.flush()
             latest[msg.get_type()] = msg
             if msg.get_type() == "ATTITUDE" and msg.time_boot_ms // 1000 != last_second and "ALTITUDE" in latest:
                 last_second = msg.time_boot_ms // 1000
@@ -57,7 +71,8 @@ def run_demo(speed: float, duration: float, port: int, tlog: Path, out: TextIO) 
               + ", ".join(f"{f.sensor} {f.kind.value} {f.magnitude:+g} at {f.onset_s:g} s" for f in scenario.faults)
               + "\n")
     stop = threading.Event()
-    listener = threading.Thread(target=_listen, args=(f"udpin:127.0.0.1:{port}", stop, out), daemon=True)
+    pipeline = Pipeline(Bundle.load())
+    listener = threading.Thread(target=_listen, args=(f"udpin:127.0.0.1:{port}", stop, out, pipeline), daemon=True)
     listener.start()
     try:
         return stream_live(simulate(scenario), f"udpout:127.0.0.1:{port}", speed=speed, tlog_path=tlog)

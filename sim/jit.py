@@ -1,8 +1,9 @@
 """Compiled kernels: numba's njit with an on-disk cache that is safe across modules.
 
 numba keys a cached function on its own source file only, so a kernel that calls a kernel from
-another module would keep running the callee's old code after an edit. All kernels here share one
-cache folder named by a hash of every source file of this package, so any edit starts afresh.
+another module would keep running the callee's old code after an edit. All kernels share one cache
+folder named by a hash of every source file of the simulator and the model stage, so any edit
+starts afresh.
 Compiling everything takes a few seconds; cached, a new process starts in well under a second.
 """
 
@@ -21,8 +22,9 @@ from numba import njit
 def _cache_dir() -> str | None:
     """A writable folder for this exact version of the sources, or None to compile in memory."""
     digest = hashlib.sha256()
-    for path in sorted(Path(__file__).parent.glob("*.py")):
-        digest.update(path.name.encode())
+    package = Path(__file__).resolve().parent.parent
+    for path in sorted([*package.glob("sim/*.py"), *package.glob("models/*.py")]):
+        digest.update(f"{path.parent.name}/{path.name}".encode())
         digest.update(path.read_bytes())
     tag = f"numba-{numba.__version__}-{digest.hexdigest()[:16]}"
     bases = [os.environ.get("QUADFDI_CACHE_DIR"), os.environ.get("XDG_CACHE_HOME"),

@@ -2,9 +2,10 @@
 
 The loop integrates with RK4 at an internal step of at most 2 ms and records one sample per
 telemetry period T = 1 / rate_hz at t_k = k T, k = 1..N (flight t = 0 is time_boot_ms = 0).
-Sample k carries the measurements at t_k and, for the inputs, rotor speeds and accelerometer, the
-MEAN over the interval [t_{k-1}, t_k): a switching controller sampled instantaneously at 10 Hz
-aliases badly, a mean does not. The vehicle starts on its reference (position and velocity).
+Sample k carries the measurements at t_k and, for the inputs, rotor speeds, gyro and accelerometer,
+the MEAN over the interval [t_{k-1}, t_k): a switching controller sampled instantaneously at 10 Hz
+aliases badly, a mean does not (and an IMU's delta-angle and delta-velocity integrators report
+exactly such means). The vehicle starts on its reference (position and velocity).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from .noise import (
     STREAM_ACCEL_REPORT,
     STREAM_FAULT0,
     STREAM_GYRO,
+    STREAM_GYRO_REPORT,
     STREAM_SENSORS,
     STREAM_WIND,
     gauss_markov_step,
@@ -65,8 +67,8 @@ class FlightLog:
     t: np.ndarray  # flight time of each sample, s
     y_true: np.ndarray  # true outputs
     y_meas: np.ndarray  # measured outputs (noise and sensor faults; yaw unwrapped)
-    gyro: np.ndarray  # measured body rates p, q, r (rad/s)
-    rates_true: np.ndarray  # true body rates
+    gyro: np.ndarray  # measured body rates p, q, r, interval mean + noise (rad/s)
+    rates_true: np.ndarray  # true body rates, interval mean
     accel: np.ndarray  # measured specific force, FRD body, interval mean (m/s^2)
     u: np.ndarray  # applied inputs, interval mean (N, N m)
     omega: np.ndarray  # rotor speeds, interval mean (rad/s)
@@ -142,7 +144,7 @@ def _fly(x0, ref, ref_dot, par, ctrl, full, noise, wind_par, table, rng, n_sub, 
     applied, actual, speeds, loss = np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4)
     fb, fa = np.zeros(3), np.zeros(3)
     fa[2] = -g
-    u_sum, om_sum, f_sum = np.zeros(4), np.zeros(4), np.zeros(3)
+    u_sum, om_sum, f_sum, r_sum = np.zeros(4), np.zeros(4), np.zeros(3), np.zeros(3)
     held = np.zeros(table.shape[0])
     captured = np.zeros(table.shape[0], dtype=np.bool_)
     wstd = wind_par[0:2].copy()
@@ -178,10 +180,11 @@ def _fly(x0, ref, ref_dot, par, ctrl, full, noise, wind_par, table, rng, n_sub, 
                 u_sum[i] = 0.0
                 om_sum[i] = 0.0
             for i in range(3):
-                gyro[k, i] = gy[i]
-                rates_true[k, i] = s[VZ + 1 + i]
+                rates_true[k, i] = r_sum[i] / n_sub
+                gyro[k, i] = rates_true[k, i] + noise[4] * normal(rng, STREAM_GYRO_REPORT)
                 accel[k, i] = f_sum[i] / n_sub + noise[5] * normal(rng, STREAM_ACCEL_REPORT)
                 f_sum[i] = 0.0
+                r_sum[i] = 0.0
             pos_ned[k, 0] = s[X]
             pos_ned[k, 1] = s[Y]
             pos_ned[k, 2] = -s[Z]
@@ -219,4 +222,5 @@ def _fly(x0, ref, ref_dot, par, ctrl, full, noise, wind_par, table, rng, n_sub, 
             om_sum[i] += speeds[i]
         for i in range(3):
             f_sum[i] += fb[i]
+            r_sum[i] += s0[VZ + 1 + i]
             fa[i] = fb[i] + noise[5] * normal(rng, STREAM_ACCEL)

@@ -3,7 +3,7 @@
 Per sample, in this order (ATTITUDE last, so that it completes the sample):
     ALTITUDE            altitude_relative = altitude_monotonic = altitude_local = measured Z (m, up)
     GLOBAL_POSITION_INT relative_alt = measured Z in mm; lat/lon/vx/vy/vz from the true NED motion
-    HIGHRES_IMU         specific force (FRD, m/s^2, interval mean), gyro (rad/s), pressure_alt = Z
+    HIGHRES_IMU         specific force (FRD, m/s^2) and gyro (rad/s), both interval means; pressure_alt = Z
     ACTUATOR_CONTROL_TARGET group 0: controls[0..3] = U_phi, U_theta, U_psi (N m), U_z (N)
     SERVO_OUTPUT_RAW    servo1..4 = 1000 + 1000 * Omega_i / Omega_max (us), motors 1..4
     ATTITUDE            measured roll, pitch, yaw (wrapped to [-pi, pi)) and gyro rates

@@ -1,0 +1,333 @@
+"""Where MAVLink messages come from: the one I/O seam between files (later sockets) and the models.
+
+A Source is anything that, iterated, yields Message(t_recv, msg): the receive (or log) time in
+seconds and a decoded pymavlink message. Corrupt packets (BAD_DATA) are skipped, never yielded.
+
+- TlogSource: a ground station's .tlog (records of an 8-byte big-endian microsecond timestamp and
+  one raw MAVLink 1 or 2 packet); resynchronises byte by byte over garbage, stops at a torn tail.
+- McapSource: an MCAP file whose channel `/mavlink/raw` carries raw MAVLink packet bytes; log_time
+  (ns) becomes t_recv.
+- MemorySource: a list of messages, for tests.
+
+`open_source(path)` picks the reader by content (MCAP magic, else a tlog whose first records decode)
+and refuses anything else with a DataError that names the file. `flights_from_source` aligns a
+source into one Flight per vehicle; `controlled_flights` does so for identification, choosing the
+input and altitude messages each vehicle actually sends and refusing a file without control inputs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from quadfdi.models.align import Aligner, AltitudeSource, InputSource
+from quadfdi.models.errors import DataError
+from quadfdi.models.flight import Flight
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+MCAP_TOPIC = "/mavlink/raw"
+_V1, _V2 = 0xFE, 0xFD
+_STAMP = 8
+_MAX_PACKET = 10 + 255 + 2 + 13  # MAVLink 2 header, payload, CRC and signature
+_CHUNK = 1 << 20
+#: How much of a file open_source reads to decide whether it is a tlog.
+_SNIFF_BYTES = 1 << 16
+#: Control inputs arriving at this fraction of the tick rate or more count as "at the tick rate".
+INPUT_RATE_FRACTION = 0.9
+
+
+@dataclass(frozen=True)
+class Message:
+    """One decoded MAVLink message and when it was received (or logged), s."""
+
+    t_recv: float
+    msg: Any
+
+
+@runtime_checkable
+class Source(Protocol):
+    """Iterating yields the messages in receive order."""
+
+    def __iter__(self) -> Iterator[Message]: ...
+
+
+class MemorySource:
+    """Messages held in memory (tests, or a file read once and aligned several ways)."""
+
+    def __init__(self, messages: Iterable[Message], name: str = "memory") -> None:
+        self.messages = list(messages)
+        self.name = name
+
+    def __iter__(self) -> Iterator[Message]:
+        return iter(self.messages)
+
+    def __repr__(self) -> str:
+        return f"MemorySource({self.name!r}, {len(self.messages)} messages)"
+
+
+def _parser() -> mavlink.MAVLink:
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    return mav
+
+
+def _packet_length(buf: bytes | bytearray, i: int) -> int:
+    """Length of the MAVLink packet starting at buf[i], 0 if buf[i] is no start marker; the header
+    bytes it reads must be in buf."""
+    magic = buf[i]
+    if magic == _V2:
+        return 10 + buf[i + 1] + 2 + (13 if buf[i + 2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+    if magic == _V1:
+        return 6 + buf[i + 1] + 2
+    return 0
+
+
+def _decode(mav: mavlink.MAVLink, packet: bytes | bytearray) -> Any | None:
+    """The message in one whole packet, or None when it does not decode (bad CRC, bad length)."""
+    try:
+        msg = mav.decode(bytearray(packet))
+    except (mavlink.MAVError, IndexError, ValueError, TypeError, UnicodeError):
+        return None
+    return None if msg.get_type() == "BAD_DATA" else msg
+
+
+def _tlog_records(data: Iterator[bytes]) -> Iterator[Message]:
+    """Decode tlog records from consecutive chunks of the file."""
+    mav = _parser()
+    buf = bytearray()
+    i = 0
+    eof = False
+    while True:
+        if not eof and len(buf) - i < _STAMP + _MAX_PACKET:
+            del buf[:i]
+            i = 0
+            chunk = next(data, b"")
+            if chunk:
+                buf += chunk
+                continue
+            eof = True
+        if len(buf) - i < _STAMP + 3:
+            return
+        length = _packet_length(buf, i + _STAMP)
+        end = i + _STAMP + length
+        if length == 0 or end > len(buf):  # no start marker, or a torn last record: resynchronise
+            i += 1
+            continue
+        msg = _decode(mav, buf[i + _STAMP:end])
+        if msg is None:
+            i += 1
+            continue
+        t = int.from_bytes(buf[i:i + _STAMP], "big") * 1e-6
+        msg._timestamp = t
+        yield Message(t, msg)
+        i = end
+
+
+def _read_chunks(path: Path) -> Iterator[bytes]:
+    with open(path, "rb") as fh:
+        while chunk := fh.read(_CHUNK):
+            yield chunk
+
+
+class TlogSource:
+    """A .tlog file; each iteration reads it afresh."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    def __iter__(self) -> Iterator[Message]:
+        try:
+            yield from _tlog_records(_read_chunks(self.path))
+        except OSError as exc:
+            raise DataError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
+
+    def __repr__(self) -> str:
+        return f"TlogSource({str(self.path)!r})"
+
+
+class McapSource:
+    """The raw MAVLink packets on channel `topic` of an MCAP file; each iteration reads it afresh."""
+
+    def __init__(self, path: str | Path, topic: str = MCAP_TOPIC) -> None:
+        self.path = Path(path)
+        self.topic = topic
+
+    def __iter__(self) -> Iterator[Message]:
+        from mcap.exceptions import McapError
+        from mcap.reader import make_reader
+
+        mav = _parser()
+        try:
+            with open(self.path, "rb") as fh:
+                reader = make_reader(fh)
+                for _schema, _channel, record in reader.iter_messages(topics=[self.topic], log_time_order=False):
+                    t = record.log_time * 1e-9
+                    for msg in mav.parse_buffer(bytes(record.data)) or ():
+                        if msg.get_type() == "BAD_DATA":
+                            continue
+                        msg._timestamp = t
+                        yield Message(t, msg)
+        except OSError as exc:
+            raise DataError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
+        except (McapError, EOFError, ValueError, KeyError, IndexError) as exc:
+            raise DataError(f"{self.path}: corrupt MCAP file: {exc or type(exc).__name__}") from None
+
+    def topics(self) -> list[str]:
+        """The channel topics listed in the file's summary (empty when it has none)."""
+        from mcap.reader import make_reader
+
+        with open(self.path, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+        return sorted({c.topic for c in summary.channels.values()}) if summary is not None else []
+
+    def __repr__(self) -> str:
+        return f"McapSource({str(self.path)!r}, topic={self.topic!r})"
+
+
+def _looks_like_tlog(head: bytes) -> bool:
+    """Whether a tlog record that decodes is found in `head`, followed by another record (or the end)."""
+    mav = _parser()
+    for i in range(max(0, len(head) - _STAMP - 2)):
+        if head[i + _STAMP] not in (_V1, _V2):
+            continue
+        end = i + _STAMP + _packet_length(head, i + _STAMP)
+        if end > len(head):
+            continue
+        msg = _decode(mav, head[i + _STAMP:end])
+        if msg is None or msg.get_type().startswith("UNKNOWN"):
+            continue
+        if end == len(head):
+            return True
+        nxt = end + _STAMP
+        if nxt + 2 < len(head) and head[nxt] in (_V1, _V2):
+            nend = nxt + _packet_length(head, nxt)
+            if nend > len(head) or _decode(mav, head[nxt:nend]) is not None:
+                return True
+    return False
+
+
+def open_source(path: str | Path) -> Source:
+    """A Source for a .tlog or MCAP file, chosen by its content; DataError (naming the file, one line)
+    for a file that is missing, unreadable, empty or not a MAVLink log."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(_SNIFF_BYTES)
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise DataError(f"{path}: is a folder, not a .tlog or .mcap file") from None
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if not head:
+        raise DataError(f"{path}: empty file, not a MAVLink log")
+    if head.startswith(MCAP_MAGIC):
+        source = McapSource(path)
+        try:
+            topics = source.topics()
+        except Exception as exc:  # the mcap reader raises many kinds on a damaged file
+            raise DataError(f"{path}: corrupt MCAP file: {exc or type(exc).__name__}") from None
+        if topics and MCAP_TOPIC not in topics:
+            raise DataError(f"{path}: MCAP file without a {MCAP_TOPIC} channel (has: {', '.join(topics)})")
+        return source
+    if path.suffix.lower() == ".mcap":
+        raise DataError(f"{path}: not an MCAP file (no MCAP magic at the start)")
+    if _looks_like_tlog(head):
+        return TlogSource(path)
+    kind = "text" if _is_text(head) else "binary data"
+    raise DataError(f"{path}: not a MAVLink log ({kind} without MAVLink packets; expected a .tlog or .mcap file)")
+
+
+def _is_text(head: bytes) -> bool:
+    try:
+        head[:4096].decode("utf-8")
+    except UnicodeDecodeError:
+        return False
+    return True
+
+
+def flights_from_source(source: Iterable[Message], aligner: Aligner | None = None) -> dict[int, Flight]:
+    """Align the source's messages into one Flight per vehicle (sysid) that completed any tick."""
+    aligner = aligner or Aligner()
+    ticks: dict[int, list] = {}
+    for item in source:
+        for tick in aligner.feed(item.msg):
+            ticks.setdefault(tick.sysid, []).append(tick)
+    return {sysid: Flight.from_ticks(ticks[sysid]) for sysid in sorted(ticks)}
+
+
+_INPUT_MESSAGES = {InputSource.ACTUATOR_CONTROL_TARGET: "ACTUATOR_CONTROL_TARGET",
+                   InputSource.SERVO_OUTPUT_RAW: "SERVO_OUTPUT_RAW"}
+
+
+def controlled_flights(path: str | Path) -> dict[int, Flight]:
+    """The flights of a file's vehicles that send control inputs at the tick rate, for identification.
+
+    Inputs are ACTUATOR_CONTROL_TARGET where a vehicle sends them at the tick rate, else SERVO_OUTPUT_RAW
+    (through the simulator's mixer); the altitude is the message present in most ticks (ties in the order
+    ALTITUDE, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, VFR_HUD). Ticks before the first and after the
+    last complete one are cut off. DataError naming the file when no vehicle qualifies."""
+    path = Path(path)
+    source = MemorySource(open_source(path), name=str(path))
+    if not source.messages:
+        raise DataError(f"{path}: no MAVLink messages could be decoded")
+    aligners = {(inp, alt): Aligner(altitude=alt, inputs=inp) for inp in InputSource for alt in AltitudeSource}
+    flights = {key: flights_from_source(source, aligner) for key, aligner in aligners.items()}
+    vehicles = sorted({sysid for per in flights.values() for sysid in per})
+    if not vehicles:
+        raise DataError(f"{path}: no vehicle sends ATTITUDE, so there is nothing to identify")
+    chosen: dict[int, Flight] = {}
+    seen: list[str] = []
+    for sysid in vehicles:
+        inputs = _inputs_at_tick_rate(aligners, flights, sysid, seen)
+        if inputs is None:
+            continue
+        best = max(AltitudeSource, key=lambda alt: (_finite(flights[inputs, alt][sysid].y[:, 0]), -list(
+            AltitudeSource).index(alt)))
+        chosen[sysid] = _trim(flights[inputs, best][sysid])
+    if not chosen:
+        raise DataError(f"{path}: no vehicle with control inputs (ACTUATOR_CONTROL_TARGET/SERVO_OUTPUT_RAW) "
+                        f"at the tick rate: {'; '.join(seen)}")
+    return chosen
+
+
+def _inputs_at_tick_rate(aligners: dict, flights: dict, sysid: int, seen: list[str]) -> InputSource | None:
+    """The input message this vehicle sends at the tick rate, noting what it does send in `seen`."""
+    alt = AltitudeSource.ALTITUDE
+    flight = flights[InputSource.ACTUATOR_CONTROL_TARGET, alt].get(sysid)
+    tick_hz = _tick_rate(flight)
+    rates = []
+    for inp in InputSource:
+        stats = aligners[inp, alt].stats(sysid) if sysid in aligners[inp, alt].vehicles() else None
+        hz = stats.input_rate_hz if stats is not None and stats.has_inputs else 0.0
+        hz = 0.0 if math.isnan(hz) else hz
+        if tick_hz > 0 and hz >= INPUT_RATE_FRACTION * tick_hz:
+            return inp
+        rates.append(f"{_INPUT_MESSAGES[inp]} {hz:.1f} Hz")
+    seen.append(f"sysid {sysid} has ATTITUDE at {tick_hz:.1f} Hz, " + ", ".join(rates))
+    return None
+
+
+def _tick_rate(flight: Flight | None) -> float:
+    """Ticks per second over the flight's clean stretches (median interval; 0 without two ticks)."""
+    if flight is None or flight.n < 2:
+        return 0.0
+    dt = np.diff(flight.t)
+    dt = dt[dt > 0]
+    return float(1.0 / np.median(dt)) if dt.size else 0.0
+
+
+def _finite(col: np.ndarray) -> float:
+    return float(np.mean(np.isfinite(col))) if col.size else 0.0
+
+
+def _trim(flight: Flight) -> Flight:
+    """Cut the ticks before the first and after the last one with every output and input."""
+    ok = np.flatnonzero(np.all(np.isfinite(flight.y), axis=1) & np.all(np.isfinite(flight.u), axis=1))
+    return flight.slice(int(ok[0]), int(ok[-1]) + 1) if ok.size else flight.slice(0, 0)

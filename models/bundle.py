@@ -1,0 +1,128 @@
+"""A model directory: everything detection needs, as plain files, checked before use.
+
+    manifest.json   format, versions, training seed, data hash, fits, accuracy, feature list,
+                    decision rule, and the SHA-256 of every other file
+    hw.npz          the Hammerstein-Wiener parameters (np.savez, loaded with allow_pickle=False)
+    mlp.npz         the classifier weights (same)
+    norm.npz        per-feature fault-free mean and std the classifier's inputs are scaled by
+
+Nothing is unpickled and no code runs on load; a file whose hash differs from the manifest, a
+missing file or another format version is refused with one line naming the problem.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .classifier import MLP
+from .decision import DecisionRule
+from .errors import ModelFileError
+from .hammerstein_wiener import HammersteinWiener
+from .residuals import FEATURES
+
+FORMAT = "quadfdi-model-1"
+#: The feature code a model was trained with: the classifier's inputs mean nothing with other code.
+FEATURE_SOURCES = ("regressors.py", "residuals.py", "pwl.py", "hammerstein_wiener.py")
+FILES = ("hw.npz", "mlp.npz", "norm.npz")
+#: The committed default model, used whenever no --model is given.
+DEFAULT_DIR = Path(__file__).parent / "default"
+#: Scaled features are clipped here: far outside training, a tanh net's answer means nothing.
+CLIP = 50.0
+
+
+@dataclass
+class Bundle:
+    """HW model + classifier + normalisation + decision rule, with the manifest's facts."""
+
+    hw: HammersteinWiener
+    mlp: MLP
+    features: tuple[str, ...]
+    mean: np.ndarray
+    std: np.ndarray
+    rule: DecisionRule = field(default_factory=DecisionRule)
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        unknown = [f for f in self.features if f not in FEATURES]
+        if unknown:
+            raise ModelFileError(f"model uses unknown features {unknown}")
+        self.index = np.array([FEATURES.index(f) for f in self.features], np.int64)
+
+    def scale(self, raw: np.ndarray) -> np.ndarray:
+        """Raw features (..., N_FEATURES) -> the classifier's scaled inputs (..., len(features))."""
+        return np.clip((raw[..., self.index] - self.mean) / self.std, -CLIP, CLIP)
+
+    def save(self, folder: str | Path) -> Path:
+        """Write the directory; the manifest goes last and names every file's hash."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        self.hw.save(folder / "hw.npz")
+        self.mlp.save(folder / "mlp.npz")
+        with open(folder / "norm.npz", "wb") as fh:
+            np.savez(fh, mean=self.mean, std=self.std)
+        manifest = {"format": FORMAT, "feature_code": feature_code(), "features": list(self.features),
+                    "rule": asdict(self.rule),
+                    "files": {name: _sha256(folder / name) for name in FILES}, **self.info}
+        (folder / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+        return folder
+
+    @classmethod
+    def load(cls, folder: str | Path | None = None) -> Bundle:
+        """Read and verify a model directory (the committed default when folder is None)."""
+        folder = Path(folder) if folder is not None else DEFAULT_DIR
+        path = folder / "manifest.json"
+        if not folder.is_dir():
+            raise ModelFileError(f"{folder}: not a model directory")
+        try:
+            manifest = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ModelFileError(f"{folder}: no manifest.json (not a model directory)") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ModelFileError(f"{path}: unreadable manifest ({exc})") from None
+        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+            found = manifest.get("format") if isinstance(manifest, dict) else None
+            raise ModelFileError(f"{path}: model format {found!r}, this quadfdi reads {FORMAT!r}")
+        if manifest.get("feature_code") != feature_code():
+            raise ModelFileError(f"{path}: trained with other feature code than this quadfdi's "
+                                 "(retrain it with `quadfdi train`)")
+        hashes = manifest.get("files")
+        if not isinstance(hashes, dict):
+            raise ModelFileError(f"{path}: no file hashes")
+        for name in FILES:
+            if not (folder / name).is_file():
+                raise ModelFileError(f"{folder / name}: missing")
+            if _sha256(folder / name) != hashes.get(name):
+                raise ModelFileError(f"{folder / name}: SHA-256 differs from the manifest (tampered or mismatched)")
+        try:
+            with np.load(folder / "norm.npz", allow_pickle=False) as norm:
+                mean, std = np.asarray(norm["mean"], float), np.asarray(norm["std"], float)
+            rule = DecisionRule(**manifest["rule"])
+            features = tuple(manifest["features"])
+        except (KeyError, TypeError, ValueError, OSError) as exc:
+            raise ModelFileError(f"{folder}: malformed model ({exc})") from None
+        if mean.shape != (len(features),) or std.shape != mean.shape or not np.all(std > 0) \
+                or not np.all(np.isfinite(mean)):
+            raise ModelFileError(f"{folder / 'norm.npz'}: normalisation does not match the {len(features)} features")
+        mlp = MLP.load(folder / "mlp.npz")
+        if mlp.n_in != len(features):
+            raise ModelFileError(f"{folder / 'mlp.npz'}: classifier takes {mlp.n_in} inputs, manifest lists "
+                                 f"{len(features)} features")
+        info = {k: v for k, v in manifest.items() if k not in ("format", "feature_code", "features", "rule", "files")}
+        return cls(HammersteinWiener.load(folder / "hw.npz"), mlp, features, mean, std, rule, info)
+
+
+def feature_code() -> str:
+    """SHA-256 (first 16 hex digits) of the sources that compute the classifier's inputs."""
+    digest = hashlib.sha256()
+    for name in FEATURE_SOURCES:
+        digest.update((Path(__file__).parent / name).read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()

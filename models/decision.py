@@ -1,0 +1,232 @@
+"""From per-tick class probabilities to fault events: persistence, latching and clearing.
+
+Rule (`DecisionRule`), per fault class c (``"z"``, ``"roll"``, ``"pitch"``, ``"yaw"``):
+
+* Evidence for c on a tick: c is not latched, c is the most probable class among the classes
+  that are not latched (``"none"`` is never latched, so it always competes), and
+  ``p(c) >= p_detect``. For ``p_detect > 0.5`` the argmax condition is implied (softmax outputs
+  sum to 1, so at most one class can exceed 0.5) and this is simply a per-class counter; for a
+  lower threshold it stops two classes from collecting evidence on the same tick. Excluding
+  latched classes lets a second fault be declared while the first one stays latched: the
+  second class's own probability is its evidence.
+* Detection: evidence on at least ``k_of`` of the last ``n_window`` ticks. The fault is then
+  latched and one ``fault_detected`` event is emitted with confidence = mean p(c) over the
+  evidence ticks in the window. A latched class collects no further detection evidence, so it
+  is never re-declared while latched.
+* Hold-off: for ``holdoff`` ticks after any detection (default 70: 7 s at 10 Hz, the longest
+  residual window) no OTHER class is declared; its evidence keeps counting, so a real second
+  fault is declared as soon as the hold-off ends. A fault's step disturbs the coupled channels'
+  residuals while it is inside their windows; this keeps that from naming a second sensor.
+* A second fault while one is latched needs ``p(c) >= p_second`` (default 0.97) instead of
+  ``p_detect``: one sensor's fault disturbs residuals that the others share (an attitude error
+  tilts the accelerometer's vertical), and that must not read as a second faulty sensor.
+* Clearing: a latched c is cleared when ``p(c) < p_clear`` on at least ``clear_k`` of the last
+  ``clear_n`` ticks since it was latched (default 100 of 100: 10 s at 10 Hz; an offset fault is
+  visible to the residuals only for the few seconds their windows span, so "cleared" means "no
+  fresh evidence for 10 s", not "proven healthy"). One ``fault_cleared``
+  event is emitted with confidence = 1 - mean p(c) over those clearing ticks (the confidence
+  that the fault is gone). After clearing, c needs a fresh ``k_of`` of ``n_window`` to be
+  declared again.
+
+`Decider.update` takes ``None`` (or a row holding NaN/inf) for a tick without usable evidence,
+e.g. stale inputs: the tick still advances every window but counts neither for detection nor
+for clearing. `Decider.reset` (gaps, reboots) forgets every window, detection and clearing
+alike, because evidence must come from one continuous stream; latched faults stay latched until
+fresh evidence clears them.
+
+Within one tick, clearing is evaluated before detection, and events come in class order.
+The per-tick work is a few integer bit operations per class (pure Python, a few microseconds).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import deque
+from dataclasses import dataclass
+from enum import StrEnum
+
+from quadfdi.models.classifier import CLASSES
+from quadfdi.sim.errors import QuadfdiError
+
+FAULTS: tuple[str, ...] = CLASSES[1:]
+_N = len(CLASSES)
+
+
+class RuleError(QuadfdiError, ValueError):
+    """A decision rule (thresholds, window lengths) that is out of range."""
+
+
+class EventKind(StrEnum):
+    FAULT_DETECTED = "fault_detected"
+    FAULT_CLEARED = "fault_cleared"
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """A fault declared or cleared on one vehicle at flight time ``t`` (s)."""
+
+    t: float
+    sysid: int
+    event: EventKind
+    fault: str  # "z", "roll", "pitch" or "yaw"
+    confidence: float  # 0..1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "event", EventKind(self.event))
+        if self.fault not in FAULTS:
+            raise RuleError(f"event fault must be one of {FAULTS}, not {self.fault!r}")
+        if not 0.0 <= self.confidence <= 1.0:
+            raise RuleError(f"event confidence must be in [0, 1], not {self.confidence!r}")
+        if not math.isfinite(self.t):
+            raise RuleError(f"event time must be finite, not {self.t!r}")
+
+    def to_dict(self) -> dict:
+        """The JSON object: keys t (s, ms resolution), sysid, event, fault, confidence (3 decimals)."""
+        return {
+            "t": round(float(self.t), 3),
+            "sysid": int(self.sysid),
+            "event": str(self.event),
+            "fault": self.fault,
+            "confidence": round(float(self.confidence), 3),
+        }
+
+    def to_json(self) -> str:
+        """One line of JSON with exactly the keys t, sysid, event, fault, confidence."""
+        return json.dumps(self.to_dict(), separators=(",", ":"))
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+@dataclass(frozen=True, slots=True)
+class DecisionRule:
+    """Persistence and clearing thresholds; see the module docstring for the semantics."""
+
+    p_detect: float = 0.9
+    k_of: int = 5
+    n_window: int = 6
+    p_clear: float = 0.2
+    clear_k: int = 100
+    clear_n: int = 100
+    holdoff: int = 70
+    p_second: float = 0.97
+
+    def __post_init__(self) -> None:
+        if not _is_int(self.holdoff) or not 0 <= self.holdoff <= 100_000:
+            raise RuleError(f"decision rule: holdoff must be an integer in 0..100000, not {self.holdoff!r}")
+        for name in ("k_of", "n_window", "clear_k", "clear_n"):
+            v = getattr(self, name)
+            if not _is_int(v) or not 1 <= v <= 10_000:
+                raise RuleError(f"decision rule: {name} must be an integer in 1..10000, not {v!r}")
+        if self.k_of > self.n_window:
+            raise RuleError(f"decision rule: k_of ({self.k_of}) exceeds n_window ({self.n_window})")
+        if self.clear_k > self.clear_n:
+            raise RuleError(f"decision rule: clear_k ({self.clear_k}) exceeds clear_n ({self.clear_n})")
+        for name in ("p_detect", "p_clear", "p_second"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 < v <= 1.0:
+                raise RuleError(f"decision rule: {name} must be a probability in (0, 1], not {v!r}")
+        if self.p_second < self.p_detect:
+            raise RuleError(f"decision rule: p_second ({self.p_second}) is below p_detect ({self.p_detect})")
+        if self.p_clear > self.p_detect:
+            raise RuleError(
+                f"decision rule: p_clear ({self.p_clear}) exceeds p_detect ({self.p_detect}); a tick would both "
+                "detect and clear"
+            )
+
+
+class Decider:
+    """Turns one vehicle's stream of class probabilities into `Event` s.
+
+    ``update(t, proba)`` per model tick with ``proba`` of shape (5,) in `CLASSES` order, or
+    ``None`` for a tick without usable evidence; returns the events of that tick (usually none).
+    """
+
+    __slots__ = ("rule", "sysid", "_rows", "_det", "_clr", "_latched", "_det_full", "_clr_full", "_last", "_since")
+
+    def __init__(self, rule: DecisionRule | None = None, sysid: int = 1):
+        self.rule = DecisionRule() if rule is None else rule
+        if not isinstance(self.rule, DecisionRule):
+            raise TypeError(f"rule must be a DecisionRule, not {type(self.rule).__name__}")
+        self.sysid = int(sysid)
+        self._det_full = (1 << self.rule.n_window) - 1
+        self._clr_full = (1 << self.rule.clear_n) - 1
+        self._latched = [False] * _N
+        self._rows: deque = deque(maxlen=max(self.rule.n_window, self.rule.clear_n))
+        self._det = [0] * _N  # bit i set: evidence for class c on the tick i ticks ago
+        self._clr = [0] * _N  # bit i set: clearing evidence for latched class c i ticks ago
+        self._last = 0  # class of the latest detection
+        self._since = 1 << 30  # ticks since the latest detection
+
+    @property
+    def active(self) -> frozenset[str]:
+        """The faults currently latched."""
+        return frozenset(CLASSES[c] for c in range(1, _N) if self._latched[c])
+
+    def reset(self) -> None:
+        """Forget every window (after a gap or reboot); latched faults stay latched."""
+        self._rows.clear()
+        self._det = [0] * _N
+        self._clr = [0] * _N
+
+    def update(self, t: float, proba) -> list[Event]:
+        """Feed one tick at flight time ``t`` (s); return the events it triggers, in class order."""
+        p = None
+        if proba is not None:
+            p = proba.tolist() if hasattr(proba, "tolist") else list(proba)
+            if len(p) != _N:
+                raise ValueError(f"class probabilities must have {_N} entries, got {len(p)}")
+            if not math.isfinite(sum(p)):
+                p = None
+        rule = self.rule
+        latched = self._latched
+        det = self._det
+        clr = self._clr
+        self._rows.append(p)
+        self._since += 1
+        events: list[Event] = []
+
+        # Clearing, for latched classes.
+        if True in latched:
+            full = self._clr_full
+            for c in range(1, _N):
+                if latched[c]:
+                    m = ((clr[c] << 1) | (p is not None and p[c] < rule.p_clear)) & full
+                    clr[c] = m
+                    if m.bit_count() >= rule.clear_k:
+                        latched[c] = False
+                        clr[c] = 0
+                        det[c] = 0
+                        pc = self._mean_over(c, m)
+                        events.append(Event(t, self.sysid, EventKind.FAULT_CLEARED, CLASSES[c], 1.0 - pc))
+
+        # Detection, for classes not latched.
+        full = self._det_full
+        best = 0
+        if p is not None:
+            bp = p[0]
+            for c in range(1, _N):
+                if not latched[c] and p[c] > bp:
+                    best, bp = c, p[c]
+            if bp < (rule.p_second if True in latched[1:] else rule.p_detect):
+                best = 0
+        for c in range(1, _N):
+            if not latched[c]:
+                det[c] = ((det[c] << 1) | (c == best)) & full
+        if best and (best == self._last or self._since > rule.holdoff):
+            m = det[best]
+            if m.bit_count() >= rule.k_of:
+                self._last, self._since = best, 0
+                latched[best] = True
+                det[best] = 0
+                clr[best] = 0
+                events.append(Event(t, self.sysid, EventKind.FAULT_DETECTED, CLASSES[best], self._mean_over(best, m)))
+        return events
+
+    def _mean_over(self, c: int, mask: int) -> float:
+        """Mean p(c) over the ticks whose bit is set in ``mask`` (bit 0 = the latest tick)."""
+        rows = self._rows
+        vals = [rows[-1 - i][c] for i in range(mask.bit_length()) if mask >> i & 1]
+        return min(1.0, max(0.0, sum(vals) / len(vals)))

@@ -1,0 +1,67 @@
+"""A flight as the model stage sees it: aligned arrays of ticks (what telemetry carries, no truth).
+
+Built from a stream of Ticks (replay, live) or straight from a simulated FlightLog (training, where
+the values are rounded to float32 as MAVLink carries them), so identification, training and
+detection all read the same fields.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadfdi.sim.run import FlightLog
+
+from .tick import Tick
+
+
+@dataclass
+class Flight:
+    """One vehicle's ticks as arrays; channel orders as Tick (outputs z, roll, pitch, yaw)."""
+
+    t: np.ndarray  # (N,) flight time, s
+    y: np.ndarray  # (N, 4) measured outputs, yaw unwrapped
+    gyro: np.ndarray  # (N, 3) body rates p, q, r
+    accel: np.ndarray  # (N, 3) specific force, FRD body (NaN where none)
+    u: np.ndarray  # (N, 4) u_z, u_phi, u_theta, u_psi interval means (NaN where none)
+    reset: np.ndarray  # (N,) bool: model state restarts at this tick
+
+    @property
+    def n(self) -> int:
+        """Number of ticks."""
+        return int(self.t.size)
+
+    @property
+    def rate_hz(self) -> float:
+        """Median tick rate."""
+        return float(1.0 / np.median(np.diff(self.t))) if self.n > 1 else 0.0
+
+    def slice(self, start: int, stop: int) -> Flight:
+        """Ticks start..stop-1 as a flight of their own (its first tick restarts the state)."""
+        reset = self.reset[start:stop].copy()
+        if reset.size:
+            reset[0] = True
+        return Flight(self.t[start:stop], self.y[start:stop], self.gyro[start:stop], self.accel[start:stop],
+                      self.u[start:stop], reset)
+
+    @classmethod
+    def from_log(cls, log: FlightLog) -> Flight:
+        """The telemetry of a simulated flight, at MAVLink's float32 precision."""
+        def f32(a: np.ndarray) -> np.ndarray:
+            return a.astype(np.float32).astype(np.float64)
+        reset = np.zeros(log.n, bool)
+        reset[0] = True
+        return cls(log.t.copy(), f32(log.y_meas), f32(log.gyro), f32(log.accel), f32(log.u), reset)
+
+    @classmethod
+    def from_ticks(cls, ticks: Iterable[Tick]) -> Flight:
+        """Stack one vehicle's ticks."""
+        ticks = list(ticks)
+        if not ticks:
+            empty = np.zeros((0, 4))
+            return cls(np.zeros(0), empty, np.zeros((0, 3)), np.zeros((0, 3)), empty, np.zeros(0, bool))
+        return cls(np.array([k.t for k in ticks]), np.array([k.y for k in ticks]),
+                   np.array([k.gyro for k in ticks]), np.array([k.accel for k in ticks]),
+                   np.array([k.u for k in ticks]), np.array([k.reset for k in ticks]))

@@ -1,0 +1,135 @@
+"""The one detection pipeline: decoded MAVLink messages in, fault events out.
+
+    Aligner (per sysid ticks) -> ResidualGenerator (HW + kinematic residuals) -> MLP -> Decider
+
+Replay, evaluation and the live daemon all drive this class; none of them has its own copy of
+the logic. Ticks are taken at the model's rate: faster streams are decimated, and a vehicle whose
+ticks come slower than the model's rate, or without control inputs, gets no classification at
+all (it is reported as "model does not apply", never as a fault).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .align import Aligner
+from .bundle import Bundle
+from .decision import Decider, DecisionRule, Event
+from .residuals import ModelArrays, ResidualGenerator
+from .tick import Tick
+
+#: Up to this many missing ticks (lost ATTITUDE packets) are filled in by linear interpolation
+#: between their neighbours; a longer gap restarts the model state (no classification until the
+#: residual windows have filled again).
+MAX_FILL = 3
+
+
+@dataclass
+class VehicleState:
+    """One vehicle's detection state and what a summary or a ground station wants to show."""
+
+    residuals: ResidualGenerator
+    decider: Decider
+    first_t: float | None = None
+    last_t: float | None = None
+    ticks: int = 0  # ticks taken at the model rate
+    classified: int = 0  # ticks with a class decision
+    slow: int = 0  # ticks that came after one or more missing ticks
+    no_inputs: int = 0  # ticks without control inputs
+    filled: int = 0  # missing ticks filled in by interpolation
+    gappy: float = 0.0  # running share of ticks that came after a gap
+    previous: Tick | None = None
+    residual: np.ndarray | None = None  # latest shortest-horizon residuals (z, roll, pitch, yaw)
+    proba: np.ndarray | None = None  # latest class probabilities
+    events: list[Event] = field(default_factory=list)
+
+    def applicability(self, rate_hz: float) -> str | None:
+        """Why the model does not apply to this vehicle, or None when it does."""
+        if self.ticks == 0:
+            return "no ATTITUDE ticks"
+        if self.no_inputs > 0.5 * self.ticks:
+            return "no control inputs (ACTUATOR_CONTROL_TARGET) at the tick rate"
+        if self.slow > 0.5 * self.ticks:
+            return f"ticks arrive slower than the model's {rate_hz:g} Hz"
+        if self.classified == 0:
+            return "never enough clean history to classify"
+        return None
+
+
+class Pipeline:
+    """Feed messages; get events. One instance handles any number of vehicles independently."""
+
+    def __init__(self, bundle: Bundle, aligner: Aligner | None = None, rule: DecisionRule | None = None) -> None:
+        self.bundle = bundle
+        self.aligner = aligner or Aligner()
+        self.rule = rule or bundle.rule
+        self.model = ModelArrays.of(bundle.hw)
+        self.period = 1.0 / self.model.rate_hz
+        self.vehicles: dict[int, VehicleState] = {}
+
+    def feed(self, msg: Any) -> list[Event]:
+        """One decoded MAVLink message; the events it caused (usually none)."""
+        events: list[Event] = []
+        for tick in self.aligner.feed(msg):
+            events.extend(self.tick(tick))
+        return events
+
+    def run(self, messages: Iterable[Any]) -> list[Event]:
+        """Every message of a recorded flight, in order; all events."""
+        events: list[Event] = []
+        for msg in messages:
+            events.extend(self.feed(msg))
+        return events
+
+    def tick(self, tick: Tick) -> list[Event]:
+        """One aligned tick (decimated to the model rate) through residuals, classifier and decider."""
+        state = self.vehicles.get(tick.sysid)
+        if state is None:
+            state = self.vehicles[tick.sysid] = VehicleState(ResidualGenerator(self.model),
+                                                             Decider(self.rule, tick.sysid))
+        if state.last_t is not None and not tick.reset and tick.t - state.last_t < 0.9 * self.period:
+            return []
+        missing = 0 if state.last_t is None else round((tick.t - state.last_t) / self.period) - 1
+        # a stream that is USUALLY slower than the model's rate is not filled in: it does not apply
+        state.gappy = 0.9 * state.gappy + 0.1 * (missing > 0)
+        late = missing > MAX_FILL or (missing > 0 and state.gappy > 0.5)
+        state.slow += missing > 0
+        if state.previous is not None and not tick.reset and 0 < missing <= MAX_FILL:
+            self._fill(state, state.previous, tick, missing)
+        state.last_t = tick.t
+        if state.first_t is None:
+            state.first_t = tick.t
+        state.ticks += 1
+        if not np.all(np.isfinite(tick.u)):
+            state.no_inputs += 1
+        if tick.reset or late:
+            state.decider.reset()
+            tick = Tick(tick.sysid, tick.t, tick.y, tick.gyro, tick.accel, tick.u, True)
+        state.previous = tick
+        raw = state.residuals.update(tick)
+        if raw is None:
+            state.proba = None
+            events = state.decider.update(tick.t, None)
+        else:
+            state.residual = raw[:4]
+            state.proba = self.bundle.mlp.predict_proba_one(self.bundle.scale(raw))
+            state.classified += 1
+            events = state.decider.update(tick.t, state.proba)
+        state.events.extend(events)
+        return events
+
+    def _fill(self, state: VehicleState, before: Tick, after: Tick, missing: int) -> None:
+        """Feed `missing` ticks interpolated between two received ones (no classification on them)."""
+        for i in range(1, missing + 1):
+            a = i / (missing + 1)
+            state.residuals.update(Tick(after.sysid, before.t + a * (after.t - before.t),
+                                        before.y + a * (after.y - before.y),
+                                        before.gyro + a * (after.gyro - before.gyro),
+                                        before.accel + a * (after.accel - before.accel),
+                                        before.u + a * (after.u - before.u)))
+            state.decider.update(before.t + a * (after.t - before.t), None)
+            state.filled += 1

@@ -1,0 +1,85 @@
+"""Offline replay: a recorded flight's messages through the one Pipeline, with a summary.
+
+The daemon's live loop drives the same Pipeline; replay only adds a clock-free loop over a file,
+progress on stderr for long files and a summary of what was found (or why the model did not apply).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any, TextIO
+
+from .bundle import Bundle
+from .decision import Event, EventKind
+from .pipeline import Pipeline
+
+#: Print progress every this many messages (only when a progress stream is given).
+PROGRESS_EVERY = 50_000
+
+
+@dataclass
+class ReplaySummary:
+    """What a replay saw and found."""
+
+    messages: int = 0
+    wall_s: float = 0.0
+    vehicles: dict[int, dict[str, Any]] = field(default_factory=dict)
+
+    def faults_found(self) -> list[tuple[int, str, float]]:
+        """(sysid, sensor, t) of every fault_detected event."""
+        return [(sysid, e["fault"], e["t"]) for sysid, v in self.vehicles.items() for e in v["events"]
+                if e["event"] == EventKind.FAULT_DETECTED.value]
+
+    def warnings(self) -> list[str]:
+        """One line per vehicle the model does not apply to, and for a file with no vehicle."""
+        if not self.vehicles:
+            return ["no vehicle sent ATTITUDE: nothing to check"]
+        return [f"sysid {s}: model does not apply: {v['not_applicable']}; no fault can be raised"
+                for s, v in self.vehicles.items() if v["not_applicable"]]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The summary as JSON-able data."""
+        return {"messages": self.messages, "wall_s": round(self.wall_s, 3),
+                "vehicles": {str(k): v for k, v in self.vehicles.items()},
+                "faults_found": [{"sysid": s, "fault": f, "t": t} for s, f, t in self.faults_found()]}
+
+    def table(self) -> str:
+        """The summary as a small table: flight time, messages, ticks, faults found."""
+        lines = [f"{'sysid':>5}  {'flight s':>9}  {'ticks':>7}  {'classified':>10}  faults found"]
+        for sysid, v in self.vehicles.items():
+            found = ", ".join(f"{f} at {t:.1f} s" for s, f, t in self.faults_found() if s == sysid)
+            status = found or ("none" if not v["not_applicable"] else f"model does not apply: {v['not_applicable']}")
+            lines.append(f"{sysid:>5}  {v['flight_s']:>9.1f}  {v['ticks']:>7}  {v['classified']:>10}  {status}")
+        lines.append(f"{self.messages} messages in {self.wall_s:.2f} s")
+        return "\n".join(lines)
+
+
+def replay(bundle: Bundle, source: Iterable[Any], on_event: Callable[[Event], Any] | None = None,
+           progress: TextIO | None = None) -> ReplaySummary:
+    """Feed every message of `source` (items with a .msg, as daemon.sources yields) to a fresh Pipeline."""
+    pipeline = Pipeline(bundle)
+    summary = ReplaySummary()
+    start = time.perf_counter()
+    first: dict[int, float] = {}
+    last: dict[int, float] = {}
+    for item in source:
+        summary.messages += 1
+        for event in pipeline.feed(item.msg):
+            if on_event is not None:
+                on_event(event)
+        if progress is not None and summary.messages % PROGRESS_EVERY == 0:
+            progress.write(f"\rreplay: {summary.messages} messages, {time.perf_counter() - start:.1f} s")
+            progress.flush()
+    if progress is not None and summary.messages >= PROGRESS_EVERY:
+        progress.write("\n")
+    for sysid, state in pipeline.vehicles.items():
+        first.setdefault(sysid, state.first_t if state.first_t is not None else 0.0)
+        last[sysid] = state.last_t if state.last_t is not None else 0.0
+        summary.vehicles[sysid] = {
+            "flight_s": round(last[sysid] - first[sysid], 3), "ticks": state.ticks, "classified": state.classified,
+            "not_applicable": state.applicability(pipeline.model.rate_hz),
+            "events": [e.to_dict() for e in state.events]}
+    summary.wall_s = time.perf_counter() - start
+    return summary

@@ -1,0 +1,381 @@
+"""Residual features per tick: what the classifier sees.
+
+Every residual compares a measured output with a prediction made from an independent signal:
+
+- HW horizon residuals: the Hammerstein-Wiener block's state is fitted to the measurements of a
+  window that ends W s ago (least squares on its two initial values and a constant disturbance,
+  so neither sensor noise nor a gust sets the velocity), the model then runs forward on the
+  inputs, and y - y_hat is averaged over the last M s. Free-run prediction cannot stay on track
+  in wind; a short horizon can.
+- Kinematic residuals: the same window fit (with a constant rate or acceleration bias) and forward
+  run with the measured angle against the integrated Euler rates from the gyro (0.5-3 s; almost
+  immune to wind), and the altitude against the doubly integrated accelerometer (the vertical
+  rate sensor that the altitude lacks; 3-5 s windows average the altitude noise down; the bias
+  term keeps an attitude error, which tilts the accelerometer's vertical, from reading as an
+  altitude fault).
+- Activity: log10 RMS over 1 s of the tick-to-tick change of the gyro rates and vertical acceleration
+  (the kinematic residuals are least exact in hard manoeuvres; this tells the classifier when).
+- Noise level: log10 RMS over 2 s of the one-step kinematic innovation (pure sensor noise when healthy).
+- Stuck: fraction of the last second whose samples repeat the previous value exactly.
+- Tilt: mean of 1/(cos phi cos theta) - 1 over the last second (at large tilt, angle noise enters
+  the vertical acceleration, so the accelerometer residual is less exact there).
+
+The same compiled kernels run over a whole flight (training, evaluation) and tick by tick over
+ring buffers (live): `flight_features` and `ResidualGenerator` give identical numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadfdi.sim.jit import kernel
+from quadfdi.sim.plant import OUTPUTS
+
+from .flight import Flight
+from .hammerstein_wiener import HammersteinWiener
+from .regressors import COLUMNS, N_REGRESSORS, regressor_row
+from .tick import Tick
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """A window fit of L s ending W s before the tick, residual averaged over the last M s."""
+
+    fit_s: float
+    ahead_s: float
+    mean_s: float
+
+    def samples(self, rate_hz: float) -> tuple[int, int, int]:
+        """(nfit, h, m) in ticks at `rate_hz`."""
+        h = max(1, round(self.ahead_s * rate_hz))
+        return max(2, round(self.fit_s * rate_hz)), h, min(h, max(1, round(self.mean_s * rate_hz)))
+
+
+HW_HORIZONS = (Horizon(1.0, 0.3, 0.1), Horizon(1.0, 1.0, 0.5))
+GYRO_HORIZONS = (Horizon(0.5, 0.5, 0.3), Horizon(1.0, 1.5, 0.8), Horizon(1.0, 3.0, 1.5))
+ACCEL_HORIZONS = (Horizon(3.0, 0.5, 0.5), Horizon(5.0, 1.0, 1.0), Horizon(5.0, 2.0, 1.5))
+NOISE_S, STUCK_S = 2.0, 1.0
+COLUMNS_ARR = np.asarray(COLUMNS, np.int64)
+#: Activity and noise levels are reported as log10(LOG_FLOOR + RMS): they span decades, and a
+#: manoeuvre or a noise fault far beyond training should not drive the classifier's tanh units
+#: into extrapolation.
+LOG_FLOOR = 1e-4
+ANGLES = OUTPUTS[1:]
+
+#: Feature names in order; the first four are the residuals at the shortest HW horizon.
+FEATURES: tuple[str, ...] = (
+    *(f"hw{h.ahead_s:g}_{o}" for h in HW_HORIZONS for o in OUTPUTS),
+    *(f"gyro{h.ahead_s:g}_{o}" for h in GYRO_HORIZONS for o in ANGLES),
+    *(f"accel{h.ahead_s:g}_z" for h in ACCEL_HORIZONS),
+    *(f"activity_{o}" for o in OUTPUTS),
+    *(f"noise_{o}" for o in OUTPUTS),
+    *(f"stuck_{o}" for o in OUTPUTS),
+    "tilt",
+)
+N_FEATURES = len(FEATURES)
+
+
+def _specs(rate_hz: float) -> np.ndarray:
+    """(n, 3) int array of (nfit, h, m): HW horizons, then gyro, then accel horizons."""
+    return np.array([h.samples(rate_hz) for h in (*HW_HORIZONS, *GYRO_HORIZONS, *ACCEL_HORIZONS)], np.int64)
+
+
+def history_needed(rate_hz: float) -> int:
+    """Ticks of clean history before every feature is defined."""
+    specs = _specs(rate_hz)
+    return int(max((specs[:, 0] + specs[:, 1]).max() + 2, round(NOISE_S * rate_hz) + 2))
+
+
+@kernel
+def pwl(x, v, s):
+    """Piecewise-linear map through (x, v) at scalar s, end segments extended."""
+    n = x.size
+    i = 0
+    if s >= x[n - 1]:
+        i = n - 2
+    elif s > x[0]:
+        lo, hi = 0, n - 1
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if x[mid] <= s:
+                lo = mid
+            else:
+                hi = mid
+        i = lo
+    return v[i] + (s - x[i]) * (v[i + 1] - v[i]) / (x[i + 1] - x[i])
+
+
+@kernel
+def prepare_row(y0, y1, g0, g1, u, f, dt, in_x, in_v, out_x, out_v, x_row, v_row, rate_row, scratch, w):
+    """One tick's model inputs: mapped regressors x_row, output-map-inverted outputs v_row, Euler
+    rates rate_row; returns the vertical acceleration."""
+    up = regressor_row(y0, y1, g0, g1, u, f, dt, w, rate_row, scratch)
+    for i in range(w.size):
+        x_row[i] = pwl(in_x[i], in_v[i], w[i])
+    for j in range(4):
+        v_row[j] = pwl(out_v[j], out_x[j], y1[j])
+    return up
+
+
+@kernel
+def _solve(g, r, n, out):
+    """The n x n (n <= 3) system g x = r into out, by Gaussian elimination with partial pivoting
+    (in place on g and r: scratch arrays)."""
+    for col in range(n):
+        piv = col
+        for row in range(col + 1, n):
+            if abs(g[row, col]) > abs(g[piv, col]):
+                piv = row
+        if piv != col:
+            for q in range(n):
+                g[col, q], g[piv, q] = g[piv, q], g[col, q]
+            r[col], r[piv] = r[piv], r[col]
+        for row in range(col + 1, n):
+            f = g[row, col] / g[col, col]
+            for q in range(col, n):
+                g[row, q] -= f * g[col, q]
+            r[row] -= f * r[col]
+    for row in range(n - 1, -1, -1):
+        acc = r[row]
+        for q in range(row + 1, n):
+            acc -= g[row, q] * out[q]
+        out[row] = acc / g[row, row]
+
+
+@kernel
+def window_residual(y, v, x, c0, c1, a, b, c, k, nfit, h, m, na, out_x, out_v, mapped):
+    """Mean over ticks k-m+1..k of y - prediction. The prediction runs F(q) v = B(q) x + c + d
+    (F = (1 - q^-1)(1 - a q^-1) for na = 2, 1 - q^-1 for na = 1; B over columns c0:c1 of x) from
+    tick s = k-h-nfit, with its na initial values and a constant disturbance d fitted by least
+    squares to v over s..k-h. The disturbance absorbs what the inputs do not explain and is nearly
+    constant over seconds: wind for the HW blocks, a gyro bias, or the vertical-acceleration bias
+    that an attitude error leaves in the accelerometer channel (so an angle fault does not read as
+    an altitude fault). With `mapped`, v = h^-1(y) and the prediction goes back through h."""
+    s = k - h - nfit
+    n = h + nfit + 1
+    nb = na + 1
+    basis = np.zeros((n + 2, 4))  # forced; v[s-1] = 1; v[s-2] = 1 (na = 2); unit disturbance
+    basis[1, 1] = 1.0
+    if na == 2:
+        basis[0, 2] = 1.0
+    for i in range(n):
+        kk = s + i
+        acc = c
+        for col in range(c0, c1):
+            acc += b[col, 0] * x[kk, col] + b[col, 1] * x[kk - 1, col]
+        if na == 2:
+            for q in range(3):
+                basis[i + 2, q] = (1.0 + a) * basis[i + 1, q] - a * basis[i, q]
+            basis[i + 2, 3] = (1.0 + a) * basis[i + 1, 3] - a * basis[i, 3] + 1.0
+        else:
+            basis[i + 2, 0] = basis[i + 1, 0]
+            basis[i + 2, 1] = basis[i + 1, 1]
+            basis[i + 2, 3] = basis[i + 1, 3] + 1.0
+        basis[i + 2, 0] += acc
+    cols = np.array([1, 2, 3]) if na == 2 else np.array([1, 3, 0])
+    gram = np.zeros((3, 3))
+    rhs = np.zeros(3)
+    for i in range(nfit + 1):
+        d = v[s + i] - basis[i + 2, 0]
+        for p in range(nb):
+            bp = basis[i + 2, cols[p]]
+            rhs[p] += bp * d
+            for q in range(nb):
+                gram[p, q] += bp * basis[i + 2, cols[q]]
+    coef = np.zeros(3)
+    _solve(gram, rhs, nb, coef)
+    total = 0.0
+    for i in range(n - m, n):
+        pred = basis[i + 2, 0]
+        for p in range(nb):
+            pred += coef[p] * basis[i + 2, cols[p]]
+        total += y[s + i] - (pwl(out_x, out_v, pred) if mapped else pred)
+    return total / m
+
+
+@kernel
+def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, dt, n_noise, n_stuck, out):
+    """All N_FEATURES at tick k from the histories (rows <= k); the caller guarantees the history."""
+    ones = np.zeros((3, 2))  # angle_k - angle_{k-1} = T * mean Euler rate of interval k
+    ones[:, 0] = dt
+    acc_b = np.full((1, 2), 0.5 * dt * dt)
+    i = 0
+    for hz in range(2):
+        nfit, h, m = specs[hz, 0], specs[hz, 1], specs[hz, 2]
+        for j in range(4):
+            # residual in output space: y - h(v_pred), v fitted in the output map's inverse space
+            out[i] = window_residual(y[:, j], v[:, j], x, COLUMNS_ARR[j], COLUMNS_ARR[j + 1], a[j], b, c[j],
+                                     k, nfit, h, m, 2, out_x[j], out_v[j], True)
+            i += 1
+    for hz in range(2, 5):
+        nfit, h, m = specs[hz, 0], specs[hz, 1], specs[hz, 2]
+        for j in range(3):
+            out[i] = window_residual(y[:, j + 1], y[:, j + 1], rates, j, j + 1, 0.0, ones, 0.0, k, nfit, h, m, 1,
+                                     out_x[0], out_v[0], False)
+            i += 1
+    up2 = up.reshape(up.size, 1)
+    for hz in range(5, 8):
+        nfit, h, m = specs[hz, 0], specs[hz, 1], specs[hz, 2]
+        out[i] = window_residual(y[:, 0], y[:, 0], up2, 0, 1, 1.0, acc_b, 0.0, k, nfit, h, m, 2,
+                                 out_x[0], out_v[0], False)
+        i += 1
+    # activity: RMS over the stuck window of the change of vertical acceleration and of the gyro
+    # rates (kinematic residuals are least exact in hard manoeuvres; this tells the classifier when)
+    for j in range(4):
+        total = 0.0
+        for kk in range(k - n_stuck + 1, k + 1):
+            d = up[kk] - up[kk - 1] if j == 0 else rates[kk, j - 1] - rates[kk - 1, j - 1]
+            total += d * d
+        out[i] = math.log10(LOG_FLOOR + math.sqrt(total / n_stuck))
+        i += 1
+    # one-step kinematic innovations: RMS (noise level)
+    for j in range(4):
+        total = 0.0
+        for kk in range(k - n_noise + 1, k + 1):
+            if j == 0:
+                e = y[kk, 0] - 2.0 * y[kk - 1, 0] + y[kk - 2, 0] - 0.5 * dt * dt * (up[kk] + up[kk - 1])
+            else:
+                e = y[kk, j] - y[kk - 1, j] - dt * rates[kk, j - 1]
+            total += e * e
+        out[i] = math.log10(LOG_FLOOR + math.sqrt(total / n_noise))
+        i += 1
+    for j in range(4):
+        same = 0
+        for kk in range(k - n_stuck + 1, k + 1):
+            if y[kk, j] == y[kk - 1, j]:
+                same += 1
+        out[i] = same / n_stuck
+        i += 1
+    # tilt: at large tilt, angle noise enters the vertical acceleration (through cos phi cos theta)
+    total = 0.0
+    for kk in range(k - n_stuck + 1, k + 1):
+        total += 1.0 / max(math.cos(y[kk, 1]) * math.cos(y[kk, 2]), 0.1) - 1.0
+    out[i] = total / n_stuck
+
+
+@kernel
+def features_all(y, x, v, rates, up, run, need, a, b, c, out_x, out_v, specs, dt, n_noise, n_stuck, out):
+    """features_at for every tick with `need` ticks of clean history; other rows stay NaN."""
+    for k in range(y.shape[0]):
+        if run[k] >= need:
+            features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, dt, n_noise, n_stuck, out[k])
+
+
+@kernel
+def prepare_all(y, g, u, f, reset, dt, in_x, in_v, out_x, out_v, x, v, rates, up):
+    """prepare_row for every tick of a flight (a reset tick is its own predecessor)."""
+    scratch = np.empty(3)
+    w = np.empty(x.shape[1])
+    for k in range(y.shape[0]):
+        prev = k if (k == 0 or reset[k]) else k - 1
+        up[k] = prepare_row(y[prev], y[k], g[prev], g[k], u[k], f[k], dt, in_x, in_v, out_x, out_v,
+                            x[k], v[k], rates[k], scratch, w)
+
+
+@kernel
+def shift_rows(a):
+    """Drop row 0 of a ring-less history buffer and free its last row."""
+    for i in range(a.shape[0] - 1):
+        a[i] = a[i + 1]
+
+
+@dataclass(frozen=True)
+class ModelArrays:
+    """The HW model packed for the kernels, plus the rate its tick counts are computed for."""
+
+    in_x: np.ndarray
+    in_v: np.ndarray
+    out_x: np.ndarray
+    out_v: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    rate_hz: float
+
+    @classmethod
+    def of(cls, hw: HammersteinWiener) -> ModelArrays:
+        """Pack a fitted model (every map has the same number of breakpoints)."""
+        maps = [f for blk in hw.blocks for f in blk.inputs]
+        return cls(np.array([f.x for f in maps]), np.array([f.v for f in maps]),
+                   np.array([blk.output.x for blk in hw.blocks]), np.array([blk.output.v for blk in hw.blocks]),
+                   np.array([blk.a for blk in hw.blocks]), np.vstack([blk.b for blk in hw.blocks]),
+                   np.array([blk.c for blk in hw.blocks]), hw.rate_hz)
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+def clean_run(flight: Flight) -> np.ndarray:
+    """Per tick, how many consecutive ticks up to it have all values and no reset in between."""
+    ok = np.all(np.isfinite(flight.y), 1) & np.all(np.isfinite(flight.gyro), 1) & np.all(np.isfinite(flight.u), 1)
+    run = np.zeros(flight.n, np.int64)
+    count = 0
+    for k in range(flight.n):
+        count = 0 if not ok[k] else (1 if flight.reset[k] else count + 1)
+        run[k] = count
+    return run
+
+
+def flight_features(model: ModelArrays, flight: Flight) -> np.ndarray:
+    """(N, N_FEATURES) raw features of a whole flight; NaN rows where history is too short."""
+    n = flight.n
+    x, v, rates, up = np.empty((n, N_REGRESSORS)), np.empty((n, 4)), np.empty((n, 3)), np.empty(n)
+    accel = np.nan_to_num(flight.accel)
+    prepare_all(flight.y, flight.gyro, flight.u, accel, flight.reset | (clean_run(flight) <= 1), model.dt,
+                model.in_x, model.in_v, model.out_x, model.out_v, x, v, rates, up)
+    out = np.full((n, N_FEATURES), np.nan)
+    rate = model.rate_hz
+    features_all(flight.y, x, v, rates, up, clean_run(flight), history_needed(rate), model.a, model.b, model.c,
+                 model.out_x, model.out_v, _specs(rate), model.dt, round(NOISE_S * rate), round(STUCK_S * rate), out)
+    return out
+
+
+class ResidualGenerator:
+    """Streaming features of one vehicle, tick by tick, over fixed-size history buffers."""
+
+    def __init__(self, model: ModelArrays) -> None:
+        self.model = model
+        rate = model.rate_hz
+        self.need = history_needed(rate)
+        size = self.need + 2
+        self._y, self._g = np.zeros((size, 4)), np.zeros((size, 3))
+        self._x, self._v = np.zeros((size, N_REGRESSORS)), np.zeros((size, 4))
+        self._rates, self._up = np.zeros((size, 3)), np.zeros(size)
+        self._scratch, self._w = np.empty(3), np.empty(N_REGRESSORS)
+        self._specs, self._noise, self._stuck = _specs(rate), round(NOISE_S * rate), round(STUCK_S * rate)
+        self.run = 0
+
+    def update(self, tick: Tick) -> np.ndarray | None:
+        """The raw feature vector at this tick, or None while there is not enough clean history."""
+        ok = np.all(np.isfinite(tick.y)) and np.all(np.isfinite(tick.gyro)) and np.all(np.isfinite(tick.u))
+        if not ok:
+            self.run = 0
+            return None
+        self.run = 1 if (tick.reset or self.run == 0) else self.run + 1
+        for buf in (self._y, self._g, self._x, self._v, self._rates):
+            shift_rows(buf)
+        shift_rows(self._up)
+        last = self._y.shape[0] - 1
+        self._y[last], self._g[last] = tick.y, tick.gyro
+        prev = last if self.run == 1 else last - 1
+        m = self.model
+        accel = np.nan_to_num(tick.accel)
+        self._up[last] = prepare_row(self._y[prev], self._y[last], self._g[prev], self._g[last], tick.u, accel, m.dt,
+                                     m.in_x, m.in_v, m.out_x, m.out_v, self._x[last], self._v[last],
+                                     self._rates[last], self._scratch, self._w)
+        if self.run < self.need:
+            return None
+        out = np.empty(N_FEATURES)
+        features_at(last, self._y, self._x, self._v, self._rates, self._up, m.a, m.b, m.c, m.out_x, m.out_v,
+                    self._specs, m.dt, self._noise, self._stuck, out)
+        return out
+
+
+def horizon_prediction(model: ModelArrays, flight: Flight) -> np.ndarray:
+    """(N, 4) the HW model's prediction of each output at the shortest horizon (NaN where the
+    history is too short): y minus its horizon residual."""
+    return flight.y - flight_features(model, flight)[:, :4]

@@ -1,0 +1,193 @@
+"""`quadfdi train`: identify the HW model, generate seeded training flights, train the classifier.
+
+1. Identify the Hammerstein-Wiener model on calm fault-free flights (the paper's 600 s flight and
+   two `random` ones), by simulation error.
+2. Fly the training suite (models.dataset: every sensor fault kind, sizes 0.05-0.2 of both signs,
+   random onsets, varied noise and wind) and compute every tick's features with the same kernels
+   the live pipeline runs.
+3. Split 70/15/15 by FLIGHT (never by row), scale features by their fault-free mean and std on the
+   training split, and train the MLP with full-batch L-BFGS (the paper's scaled conjugate gradient
+   is not in torch; L-BFGS is the closest full-batch quasi-Newton method), keeping the weights that
+   do best on the validation split.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import multiprocessing
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadfdi.sim.run import simulate
+from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
+
+from .bundle import Bundle
+from .classifier import CLASSES, MLP
+from .dataset import FlightSpec, labels, training_suite
+from .flight import Flight
+from .hammerstein_wiener import HammersteinWiener, fit_percent
+from .residuals import FEATURES, ModelArrays, flight_features
+
+#: Classifier inputs of the product's default model and of the paper's baseline.
+DEFAULT_FEATURES = FEATURES
+BASELINE_FEATURES = FEATURES[:4]
+Progress = Callable[[str], None]
+#: The classifier trains on every 3rd tick: neighbouring ticks share most of their history windows,
+#: so this keeps the information at a third of the L-BFGS cost.
+TICK_STRIDE = 3
+#: Lower bound of the scale of each residual kind (m or rad): below it the simulator's healthy
+#: spread is smaller than what hard manoeuvres and unmodelled effects leave, and a classifier
+#: tuned to the tiny spread cries wolf in flights harder than its training.
+SCALE_FLOOR = {"gyro": 0.004, "accel": 0.008, "hw": 0.01, "stuck": 0.1}
+
+
+@dataclass
+class TrainReport:
+    """What a training run measured (also written into the manifest)."""
+
+    bundle: Bundle
+    seconds: float
+    accuracy: dict[str, float]
+    flights: dict[str, int]
+
+
+def identification_flights(seed: int) -> list[Flight]:
+    """Calm, noise-free, fault-free flights the HW model is identified on."""
+    scenarios = [Scenario.from_dict({"duration_s": 600, "rate_hz": 10, "seed": seed,
+                                     "reference": QUICK_REFERENCES["paper"]})]
+    for i in range(2):
+        scenarios.append(Scenario.from_dict({"duration_s": 300, "rate_hz": 10, "seed": seed + 1 + i, "reference": {
+            "kind": "random", "amplitude": [1.0, 0.45, 0.45, 1.0], "bandwidth_hz": [0.1, 0.15, 0.15, 0.1],
+            "offset": [2.0, 0, 0, 0]}}))
+    return [Flight.from_log(simulate(s)) for s in scenarios]
+
+
+def _flight_rows(job: tuple[ModelArrays, FlightSpec]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    model, spec = job
+    log = simulate(spec.scenario)
+    flight = Flight.from_log(log)
+    feats = flight_features(model, flight)
+    y, w = labels(spec, flight, log.y_true)
+    ok = np.all(np.isfinite(feats), axis=1)
+    keep = np.flatnonzero(ok)[::TICK_STRIDE]
+    return feats[keep].astype(np.float32), y[keep], w[keep]
+
+
+def featurise(model: ModelArrays, specs: list[FlightSpec], progress: Progress | None = None,
+              workers: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Fly every spec and return its (features, labels, weights); parallel over `workers` processes."""
+    workers = workers or min(2, multiprocessing.cpu_count())
+    out = []
+    jobs = [(model, s) for s in specs]
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(workers) as pool:
+        for i, rows in enumerate(pool.imap(_flight_rows, jobs, chunksize=4)):
+            out.append(rows)
+            if progress and ((i + 1) % 50 == 0 or i + 1 == len(jobs)):
+                progress(f"flown {i + 1}/{len(jobs)} training flights")
+    return out
+
+
+def train(*, seed: int = 7, n_fault: int = 960, n_free: int = 240, baseline: bool = False, hidden: int = 32,
+          progress: Progress | None = None, workers: int = 0) -> TrainReport:
+    """The whole training run; deterministic for a seed."""
+    say = progress or (lambda _msg: None)
+    start = time.perf_counter()
+    say("identifying the Hammerstein-Wiener model on calm fault-free flights")
+    ident = identification_flights(seed)
+    hw = HammersteinWiener().fit(ident)
+    fits = {name: round(float(v), 2) for name, v in
+            zip(("z", "roll", "pitch", "yaw"), fit_percent(ident[0].y, hw.predict(ident[0])), strict=True)}
+    specs = training_suite(n_fault, n_free, seed=seed * 1000 + 1_000_000)
+    rows = featurise(ModelArrays.of(hw), specs, say, workers)
+    report = fit_classifier(hw, rows, seed=seed, baseline=baseline, hidden=hidden, progress=say)
+    report.seconds = time.perf_counter() - start
+    report.bundle.info.update(identification_fit_percent=fits, train_seconds=round(report.seconds, 1),
+                              flights={"fault": n_fault, "fault_free": n_free, **report.flights})
+    return report
+
+
+def fit_classifier(hw: HammersteinWiener, rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]], *, seed: int,
+                   baseline: bool = False, hidden: int = 16, progress: Progress | None = None) -> TrainReport:
+    """Split the flights' rows 70/15/15 by flight, scale, train the MLP and measure tick accuracy."""
+    say = progress or (lambda _msg: None)
+    start = time.perf_counter()
+    order = np.random.default_rng(seed).permutation(len(rows))
+    n_train, n_val = round(0.7 * len(rows)), round(0.15 * len(rows))
+    split = {"train": order[:n_train], "validation": order[n_train:n_train + n_val], "test": order[n_train + n_val:]}
+
+    def stack(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return (np.concatenate([rows[i][0] for i in idx]).astype(float), np.concatenate([rows[i][1] for i in idx]),
+                np.concatenate([rows[i][2] for i in idx]))
+
+    feats = BASELINE_FEATURES if baseline else DEFAULT_FEATURES
+    index = np.array([FEATURES.index(f) for f in feats])
+    x_tr, y_tr, w_tr = stack(split["train"])
+    healthy = x_tr[y_tr == 0][:, index]
+    floor = np.array([SCALE_FLOOR.get(f.split("_")[0].rstrip("0123456789."), 1e-6) for f in feats])
+    mean, std = healthy.mean(axis=0), np.maximum(healthy.std(axis=0), floor)
+    n_hidden = 10 if baseline else hidden
+    bundle = Bundle(hw, MLP(len(feats), n_hidden, feature_names=feats), feats, mean, std)
+    x_va, y_va, w_va = stack(split["validation"])
+    keep_tr, keep_va = w_tr > 0, w_va > 0
+    say(f"training the {len(feats)}-{n_hidden}-5 classifier on {int(keep_tr.sum())} ticks of {n_train} flights "
+        "(L-BFGS)")
+
+    def report(it: int, loss: float, val: float | None) -> None:
+        if it % 25 == 0:
+            say(f"  iteration {it}: loss {loss:.4f}" + (f", validation {val:.4f}" if val is not None else ""))
+
+    bundle.mlp.fit(bundle.scale(x_tr)[keep_tr], y_tr[keep_tr], X_val=bundle.scale(x_va)[keep_va],
+                   y_val=y_va[keep_va], seed=seed, optimizer="lbfgs", epochs=300, progress=report)
+    accuracy = {}
+    for name, idx in split.items():
+        x, y, w = stack(idx)
+        keep = w > 0
+        accuracy[name] = round(bundle.mlp.accuracy(bundle.scale(x)[keep], y[keep]), 4)
+    digest = hashlib.sha256()
+    for x, y, _ in rows:
+        digest.update(x.tobytes())
+        digest.update(y.tobytes())
+    bundle.info = {
+        "kind": "baseline (paper 4-10-5 on HW residuals)" if baseline else "default",
+        "training_seed": seed, "data_hash": digest.hexdigest(), "tick_accuracy_by_flight_split": accuracy,
+        "classes": list(CLASSES), "versions": {"python": platform.python_version(), "numpy": np.__version__}}
+    return TrainReport(bundle, time.perf_counter() - start, accuracy, {k: int(v.size) for k, v in split.items()})
+
+
+def train_paper(seed: int = 7, progress: Progress | None = None) -> dict:
+    """The paper's own protocol, for the side-by-side table: HW model identified on the paper
+    flight, 5 runs of 100 s at 10 Hz (fault-free, then +0.1 abrupt on z, roll, pitch, yaw for the
+    whole run) = 5005 rows of free-run residuals y - y_hat, a RANDOM ROW split 70/15/15 and the
+    4-10-5 tanh MLP. Rows of the same runs land on both sides of the split: this is why the paper
+    reports 100 %, and why our honest evaluation splits by flight instead."""
+    say = progress or (lambda _msg: None)
+    start = time.perf_counter()
+    say("identifying the HW model on the paper's flight")
+    paper = Flight.from_log(simulate(Scenario.from_dict({"duration_s": 600, "rate_hz": 10, "seed": seed,
+                                                         "reference": QUICK_REFERENCES["paper"]})))
+    hw = HammersteinWiener().fit([paper.slice(0, paper.n // 2)])
+    xs, ys = [], []
+    for c, sensor in enumerate((None, "z", "roll", "pitch", "yaw")):
+        faults = [] if sensor is None else [{"sensor": sensor, "kind": "abrupt", "onset_s": 0.0, "magnitude": 0.1}]
+        run = Flight.from_log(simulate(Scenario.from_dict({"duration_s": 100.1, "rate_hz": 10, "seed": seed,
+                                                           "reference": QUICK_REFERENCES["paper"], "faults": faults})))
+        xs.append(run.y - hw.predict(run))
+        ys.append(np.full(run.n, c))
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    order = np.random.default_rng(seed).permutation(y.size)
+    n_tr, n_va = round(0.7 * y.size), round(0.15 * y.size)
+    tr, va, te = order[:n_tr], order[n_tr:n_tr + n_va], order[n_tr + n_va:]
+    mean, std = x[tr].mean(axis=0), x[tr].std(axis=0)
+    x = (x - mean) / std
+    say(f"training the paper's 4-10-5 MLP on {tr.size} of {y.size} rows (random row split)")
+    mlp = MLP(4, 10).fit(x[tr], y[tr], X_val=x[va], y_val=y[va], seed=seed, optimizer="lbfgs", epochs=300)
+    return {"rows": int(y.size), "accuracy": {"train": round(mlp.accuracy(x[tr], y[tr]), 4),
+                                              "validation": round(mlp.accuracy(x[va], y[va]), 4),
+                                              "test": round(mlp.accuracy(x[te], y[te]), 4)},
+            "split": "random rows of the same 5 runs (the paper's protocol)",
+            "seconds": round(time.perf_counter() - start, 1)}

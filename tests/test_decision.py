@@ -1,0 +1,225 @@
+"""The decision stage: persistence, latching, clearing and the event schema."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from quadfdi.models.decision import Decider, DecisionRule, Event, EventKind, RuleError
+from quadfdi.sim.errors import QuadfdiError
+
+DT = 0.1
+NONE = np.array([0.96, 0.01, 0.01, 0.01, 0.01])
+
+
+#: Short clearing and no hold-off: the windows these tests step through by hand.
+SHORT = DecisionRule(clear_k=20, clear_n=20, holdoff=0)
+
+def fault(cls: int, p: float) -> np.ndarray:
+    """A probability row with ``p`` on class ``cls`` and the rest spread over the others."""
+    row = np.full(5, (1.0 - p) / 4)
+    row[cls] = p
+    return row
+
+
+def feed(decider: Decider, rows, t0: float = 0.0) -> list[tuple[int, Event]]:
+    """Feed rows at 10 Hz; return (tick index, event) for every event."""
+    out = []
+    for i, row in enumerate(rows):
+        out.extend((i, e) for e in decider.update(t0 + i * DT, row))
+    return out
+
+
+def test_four_of_six_does_not_fire():
+    rows = [fault(1, 0.95), NONE, fault(1, 0.95), fault(1, 0.95), NONE, fault(1, 0.95)]
+    assert feed(Decider(DecisionRule(), sysid=1), rows) == []
+
+
+def test_five_of_six_fires_once_at_the_fifth_evidence_tick():
+    ps = [0.91, 0.95, None, 0.93, 0.99, 0.97]
+    rows = [NONE if p is None else fault(2, p) for p in ps]
+    events = feed(Decider(DecisionRule(), sysid=3), rows)
+    assert len(events) == 1
+    i, e = events[0]
+    assert i == 5
+    assert e == Event(t=0.5, sysid=3, event=EventKind.FAULT_DETECTED, fault="roll", confidence=e.confidence)
+    assert e.confidence == pytest.approx(np.mean([0.91, 0.95, 0.93, 0.99, 0.97]))
+
+
+def test_below_threshold_probability_is_not_evidence():
+    rows = [fault(1, 0.95)] * 4 + [fault(1, 0.89)] * 10
+    assert feed(Decider(), rows) == []
+
+
+def test_short_blip_never_fires():
+    rows = [NONE] * 10 + [fault(3, 0.99)] * 4 + [NONE] * 10 + [fault(3, 0.99)] * 4 + [NONE] * 10
+    assert feed(Decider(), rows) == []
+
+
+def test_latched_fault_is_not_declared_again():
+    d = Decider()
+    events = feed(d, [fault(4, 0.99)] * 50)
+    assert [(i, e.event, e.fault) for i, e in events] == [(4, EventKind.FAULT_DETECTED, "yaw")]
+    assert d.active == {"yaw"}
+
+
+def test_fault_clears_after_clear_window():
+    d = Decider(DecisionRule(clear_k=20, clear_n=20))
+    events = feed(d, [fault(1, 0.99)] * 5 + [fault(1, 0.15)] * 19)
+    assert [e.event for _, e in events] == [EventKind.FAULT_DETECTED]  # 19 clearing ticks: still latched
+    assert d.active == {"z"}
+    cleared = d.update(10.0, fault(1, 0.15))
+    assert len(cleared) == 1
+    e = cleared[0]
+    assert (e.event, e.fault, e.t) == (EventKind.FAULT_CLEARED, "z", 10.0)
+    assert e.confidence == pytest.approx(0.85)
+    assert d.active == frozenset()
+
+
+def test_clearing_needs_the_whole_clear_window():
+    # One tick with p(c) above p_clear in the middle restarts a 20-of-20 clearing count.
+    rows = [fault(1, 0.99)] * 5 + [NONE] * 10 + [fault(1, 0.5)] + [NONE] * 19
+    d = Decider(SHORT)
+    assert [e.event for _, e in feed(d, rows)] == [EventKind.FAULT_DETECTED]
+    assert [e.event for e in d.update(100.0, NONE)] == [EventKind.FAULT_CLEARED]
+
+
+def test_fault_can_be_declared_again_after_clearing():
+    rows = [fault(2, 0.99)] * 5 + [NONE] * 20 + [fault(2, 0.99)] * 5
+    kinds = [(i, e.event) for i, e in feed(Decider(SHORT), rows)]
+    assert kinds == [(4, EventKind.FAULT_DETECTED), (24, EventKind.FAULT_CLEARED), (29, EventKind.FAULT_DETECTED)]
+
+
+def test_two_faults_latch_independently():
+    d = Decider(SHORT)
+    # z first; later the classifier moves to roll while z is still latched (p(z) stays above p_clear).
+    rows = [fault(1, 0.99)] * 5 + [np.array([0.0, 0.01, 0.99, 0.0, 0.0])] * 5
+    events = feed(d, rows)
+    assert [(i, e.event, e.fault) for i, e in events] == [
+        (4, EventKind.FAULT_DETECTED, "z"),
+        (9, EventKind.FAULT_DETECTED, "roll"),
+    ]
+    assert d.active == {"z", "roll"}
+    # Each latched fault clears on its own evidence: p(roll) drops to 0 while p(z) stays at 0.5 > p_clear.
+    events = feed(d, [np.array([0.0, 0.5, 0.0, 0.5, 0.0])] * 20, t0=2.0)
+    assert [(i, e.event, e.fault) for i, e in events] == [(19, EventKind.FAULT_CLEARED, "roll")]
+    assert d.active == {"z"}
+
+
+def test_no_evidence_ticks_do_not_accumulate():
+    d = Decider()
+    rows = [fault(1, 0.99)] * 4 + [None] * 3 + [fault(1, 0.99)]
+    assert feed(d, rows) == []  # the None ticks pushed the early evidence out of the 6-tick window
+
+
+def test_nan_probabilities_count_as_no_evidence():
+    rows = [fault(1, 0.99)] * 4 + [np.full(5, np.nan)] + [fault(1, 0.99)]
+    events = feed(Decider(), rows)
+    assert [(i, e.event) for i, e in events] == [(5, EventKind.FAULT_DETECTED)]
+    assert events[0][1].confidence == pytest.approx(0.99)
+
+
+def test_no_evidence_ticks_do_not_clear():
+    d = Decider()
+    feed(d, [fault(1, 0.99)] * 5)
+    assert feed(d, [None] * 100, t0=1.0) == []
+    assert d.active == {"z"}
+
+
+def test_reset_forgets_window_but_keeps_latched_faults():
+    d = Decider(SHORT)
+    feed(d, [fault(3, 0.99)] * 4)
+    d.reset()
+    assert feed(d, [fault(3, 0.99)], t0=5.0) == []  # evidence before the reset no longer counts
+    feed(d, [fault(1, 0.99)] * 5, t0=6.0)
+    feed(d, [NONE] * 19, t0=7.0)
+    d.reset()
+    assert d.active == {"z"}
+    assert feed(d, [NONE], t0=9.0) == []  # clearing count restarted too
+    assert [e.event for _, e in feed(d, [NONE] * 19, t0=9.1)] == [EventKind.FAULT_CLEARED]
+
+
+def test_event_json_schema_is_exact():
+    e = Event(t=12.34567, sysid=7, event=EventKind.FAULT_DETECTED, fault="pitch", confidence=0.987654)
+    line = e.to_json()
+    assert "\n" not in line
+    expected = {"t": 12.346, "sysid": 7, "event": "fault_detected", "fault": "pitch", "confidence": 0.988}
+    assert json.loads(line) == expected
+    assert list(json.loads(line)) == ["t", "sysid", "event", "fault", "confidence"]
+
+
+def test_event_kind_accepts_its_string():
+    e = Event(t=1.0, sysid=1, event="fault_cleared", fault="z", confidence=0.5)
+    assert e.event is EventKind.FAULT_CLEARED
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"fault": "none"},
+        {"fault": "altitude"},
+        {"confidence": 1.5},
+        {"confidence": float("nan")},
+        {"event": "fault_maybe"},
+    ],
+)
+def test_invalid_event_rejected(kwargs):
+    fields = {"t": 1.0, "sysid": 1, "event": "fault_detected", "fault": "z", "confidence": 0.9} | kwargs
+    with pytest.raises(ValueError):
+        Event(**fields)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"k_of": 0},
+        {"k_of": 7, "n_window": 6},
+        {"n_window": 0},
+        {"k_of": 2.5},
+        {"k_of": True},
+        {"p_detect": 0.0},
+        {"p_detect": 1.2},
+        {"p_detect": float("nan")},
+        {"p_clear": 0.0},
+        {"p_clear": 0.95, "p_detect": 0.9},
+        {"clear_k": 21, "clear_n": 20},
+        {"clear_n": 0},
+    ],
+)
+def test_invalid_rule_rejected(kwargs):
+    with pytest.raises(RuleError) as exc:
+        DecisionRule(**kwargs)
+    assert isinstance(exc.value, QuadfdiError) and isinstance(exc.value, ValueError)
+    assert "\n" not in str(exc.value)
+
+
+def test_wrong_probability_length_rejected():
+    with pytest.raises(ValueError, match="5 entries"):
+        Decider().update(0.0, np.ones(4) / 4)
+
+
+def test_custom_rule_two_of_three():
+    rule = DecisionRule(p_detect=0.8, k_of=2, n_window=3, p_clear=0.3, clear_k=2, clear_n=3)
+    rows = [fault(1, 0.85), NONE, fault(1, 0.9), NONE, fault(1, 0.1), NONE]
+    events = feed(Decider(rule, sysid=2), rows)
+    assert [(i, e.event) for i, e in events] == [(2, EventKind.FAULT_DETECTED), (4, EventKind.FAULT_CLEARED)]
+    assert events[0][1].confidence == pytest.approx(0.875)
+
+
+def test_holdoff_delays_a_second_sensor_but_not_for_ever():
+    rule = DecisionRule(holdoff=10)
+    rows = [fault(1, 0.99)] * 5 + [np.array([0.0, 0.01, 0.99, 0.0, 0.0])] * 12
+    events = [(i, e.fault) for i, e in feed(Decider(rule), rows)]
+    assert events == [(4, "z"), (15, "roll")]  # roll had 5 of 6 at tick 9, declared once 10 ticks passed
+
+
+def test_holdoff_must_be_a_non_negative_integer():
+    with pytest.raises(RuleError, match="holdoff"):
+        DecisionRule(holdoff=-1)
+
+
+def test_a_second_fault_needs_stronger_evidence_while_one_is_latched():
+    rows = [fault(1, 0.99)] * 5 + [np.array([0.0, 0.05, 0.95, 0.0, 0.0])] * 10
+    assert [(i, e.fault) for i, e in feed(Decider(SHORT), rows)] == [(4, "z")]  # 0.95 < p_second
