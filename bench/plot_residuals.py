@@ -3,7 +3,7 @@
 For each sensor, a held-out `sines` flight with the example's noise and wind and an abrupt +0.1
 fault at 30 s goes through the default model; the figure shows the shortest-horizon HW residual,
 the 0.5 s kinematic residual of that sensor (gyro for angles, accelerometer for z), and the
-classifier's probability of the faulty class, with the onset and the detection marked.
+classifier's probability of the faulty class, with the onset, the detection and the clearing marked.
 
     pip install matplotlib   # only these plots need it
     python bench/plot_residuals.py [--model DIR] [--out docs/img]
@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 from quadfdi.models.bundle import Bundle  # noqa: E402
 from quadfdi.models.classifier import CLASSES  # noqa: E402
 from quadfdi.models.dataset import Family, make_flight  # noqa: E402
-from quadfdi.models.decision import Decider  # noqa: E402
+from quadfdi.models.decision import Decider, EventKind  # noqa: E402
 from quadfdi.models.flight import Flight  # noqa: E402
 from quadfdi.models.residuals import FEATURES, ModelArrays, flight_features  # noqa: E402
 from quadfdi.sim.faults import FaultKind  # noqa: E402
@@ -51,7 +51,7 @@ def main() -> None:
         proba[ok] = bundle.mlp.predict_proba(bundle.scale(feats[ok]))
         decider = Decider(bundle.rule)
         found = [e for k in range(flight.n) for e in decider.update(flight.t[k], proba[k] if ok[k] else None)]
-        kin = "accel0.5_z" if sensor == "z" else f"gyro0.5_{sensor}"
+        kin = "accel1_z" if sensor == "z" else f"gyro0.5_{sensor}"
         unit = "m" if sensor == "z" else "rad"
         rows = [(feats[:, FEATURES.index(f"hw0.3_{sensor}")], f"HW residual 0.3 s ({unit})"),
                 (feats[:, FEATURES.index(kin)], f"kinematic residual {kin} ({unit})"),
@@ -61,10 +61,12 @@ def main() -> None:
             ax.plot(flight.t, values, lw=0.8)
             ax.axvline(ONSET, color="k", ls="--", lw=0.8)
             for e in found:
-                ax.axvline(e.t, color="r", lw=0.8)
+                detected = e.event is EventKind.FAULT_DETECTED
+                ax.axvline(e.t, color="r" if detected else "g", ls="-" if detected else ":", lw=0.8)
             ax.set_ylabel(label, fontsize=8)
             if row == 0:
-                ax.set_title(f"{sensor}: abrupt +0.1 at {ONSET:g} s (dashed); detection (red)", fontsize=9)
+                ax.set_title(f"{sensor}: abrupt +0.1 at {ONSET:g} s (black); detected (red), cleared (green)",
+                             fontsize=9)
         axes[2, col].set_xlabel("flight time (s)")
         axes[2, col].set_ylim(-0.05, 1.05)
     fig.tight_layout()

@@ -9,7 +9,9 @@ Rule (`DecisionRule`), per fault class c (``"z"``, ``"roll"``, ``"pitch"``, ``"y
   lower threshold it stops two classes from collecting evidence on the same tick. Excluding
   latched classes lets a second fault be declared while the first one stays latched: the
   second class's own probability is its evidence.
-* Detection: evidence on at least ``k_of`` of the last ``n_window`` ticks. The fault is then
+* Detection: evidence on at least ``k_of`` of the last ``n_window`` ticks (for z, the noisiest
+  channel, ``z_k_of`` of ``z_n_window``: it has no rate sensor, its kinematic residual integrates
+  the accelerometer twice, and hard vertical manoeuvres leave short spikes in it). The fault is then
   latched and one ``fault_detected`` event is emitted with confidence = mean p(c) over the
   evidence ticks in the window. A latched class collects no further detection evidence, so it
   is never re-declared while latched.
@@ -17,9 +19,11 @@ Rule (`DecisionRule`), per fault class c (``"z"``, ``"roll"``, ``"pitch"``, ``"y
   residual window) no OTHER class is declared; its evidence keeps counting, so a real second
   fault is declared as soon as the hold-off ends. A fault's step disturbs the coupled channels'
   residuals while it is inside their windows; this keeps that from naming a second sensor.
-* A second fault while one is latched needs ``p(c) >= p_second`` (default 0.97) instead of
-  ``p_detect``: one sensor's fault disturbs residuals that the others share (an attitude error
-  tilts the accelerometer's vertical), and that must not read as a second faulty sensor.
+* A second fault, while one is latched or within ``second_window`` ticks (default 600: 60 s) of
+  the latest detection, needs ``p(c) >= p_second`` (default 0.99) instead of ``p_detect``: one
+  sensor's fault disturbs residuals that the others share (an attitude error tilts the
+  accelerometer's vertical for as long as it lasts, even after its own evidence has faded and
+  it has cleared), and that must not read as a second faulty sensor.
 * Clearing: a latched c is cleared when ``p(c) < p_clear`` on at least ``clear_k`` of the last
   ``clear_n`` ticks since it was latched (default 100 of 100: 10 s at 10 Hz; an offset fault is
   visible to the residuals only for the few seconds their windows span, so "cleared" means "no
@@ -107,21 +111,28 @@ class DecisionRule:
     p_detect: float = 0.9
     k_of: int = 5
     n_window: int = 6
+    z_k_of: int = 8
+    z_n_window: int = 10
     p_clear: float = 0.2
     clear_k: int = 100
     clear_n: int = 100
     holdoff: int = 70
-    p_second: float = 0.97
+    p_second: float = 0.99
+    second_window: int = 600
 
     def __post_init__(self) -> None:
-        if not _is_int(self.holdoff) or not 0 <= self.holdoff <= 100_000:
-            raise RuleError(f"decision rule: holdoff must be an integer in 0..100000, not {self.holdoff!r}")
-        for name in ("k_of", "n_window", "clear_k", "clear_n"):
+        for name in ("holdoff", "second_window"):
+            v = getattr(self, name)
+            if not _is_int(v) or not 0 <= v <= 100_000:
+                raise RuleError(f"decision rule: {name} must be an integer in 0..100000, not {v!r}")
+        for name in ("k_of", "n_window", "z_k_of", "z_n_window", "clear_k", "clear_n"):
             v = getattr(self, name)
             if not _is_int(v) or not 1 <= v <= 10_000:
                 raise RuleError(f"decision rule: {name} must be an integer in 1..10000, not {v!r}")
         if self.k_of > self.n_window:
             raise RuleError(f"decision rule: k_of ({self.k_of}) exceeds n_window ({self.n_window})")
+        if self.z_k_of > self.z_n_window:
+            raise RuleError(f"decision rule: z_k_of ({self.z_k_of}) exceeds z_n_window ({self.z_n_window})")
         if self.clear_k > self.clear_n:
             raise RuleError(f"decision rule: clear_k ({self.clear_k}) exceeds clear_n ({self.clear_n})")
         for name in ("p_detect", "p_clear", "p_second"):
@@ -144,17 +155,20 @@ class Decider:
     ``None`` for a tick without usable evidence; returns the events of that tick (usually none).
     """
 
-    __slots__ = ("rule", "sysid", "_rows", "_det", "_clr", "_latched", "_det_full", "_clr_full", "_last", "_since")
+    __slots__ = ("rule", "sysid", "_rows", "_det", "_clr", "_latched", "_det_full", "_clr_full", "_last", "_since",
+                 "_k_of")
 
     def __init__(self, rule: DecisionRule | None = None, sysid: int = 1):
         self.rule = DecisionRule() if rule is None else rule
         if not isinstance(self.rule, DecisionRule):
             raise TypeError(f"rule must be a DecisionRule, not {type(self.rule).__name__}")
         self.sysid = int(sysid)
-        self._det_full = (1 << self.rule.n_window) - 1
+        # per class: window mask and count (z, the noisiest channel, has its own)
+        self._det_full = [(1 << (self.rule.z_n_window if c == 1 else self.rule.n_window)) - 1 for c in range(_N)]
+        self._k_of = [self.rule.z_k_of if c == 1 else self.rule.k_of for c in range(_N)]
         self._clr_full = (1 << self.rule.clear_n) - 1
         self._latched = [False] * _N
-        self._rows: deque = deque(maxlen=max(self.rule.n_window, self.rule.clear_n))
+        self._rows: deque = deque(maxlen=max(self.rule.n_window, self.rule.z_n_window, self.rule.clear_n))
         self._det = [0] * _N  # bit i set: evidence for class c on the tick i ticks ago
         self._clr = [0] * _N  # bit i set: clearing evidence for latched class c i ticks ago
         self._last = 0  # class of the latest detection
@@ -204,20 +218,22 @@ class Decider:
 
         # Detection, for classes not latched.
         full = self._det_full
+        k_of = self._k_of
         best = 0
         if p is not None:
             bp = p[0]
             for c in range(1, _N):
                 if not latched[c] and p[c] > bp:
                     best, bp = c, p[c]
-            if bp < (rule.p_second if True in latched[1:] else rule.p_detect):
+            second = True in latched[1:] or self._since <= rule.second_window
+            if bp < (rule.p_second if second and best != self._last else rule.p_detect):
                 best = 0
         for c in range(1, _N):
             if not latched[c]:
-                det[c] = ((det[c] << 1) | (c == best)) & full
+                det[c] = ((det[c] << 1) | (c == best)) & full[c]
         if best and (best == self._last or self._since > rule.holdoff):
             m = det[best]
-            if m.bit_count() >= rule.k_of:
+            if m.bit_count() >= k_of[best]:
                 self._last, self._since = best, 0
                 latched[best] = True
                 det[best] = 0

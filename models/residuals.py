@@ -47,16 +47,27 @@ class Horizon:
     fit_s: float
     ahead_s: float
     mean_s: float
+    bias: bool = True  # fit a constant disturbance too (robust to bias and wind, blind to drift)
 
-    def samples(self, rate_hz: float) -> tuple[int, int, int]:
-        """(nfit, h, m) in ticks at `rate_hz`."""
+    def samples(self, rate_hz: float) -> tuple[int, int, int, int]:
+        """(nfit, h, m, bias) in ticks at `rate_hz`."""
         h = max(1, round(self.ahead_s * rate_hz))
-        return max(2, round(self.fit_s * rate_hz)), h, min(h, max(1, round(self.mean_s * rate_hz)))
+        return max(2, round(self.fit_s * rate_hz)), h, min(h, max(1, round(self.mean_s * rate_hz))), int(self.bias)
+
+    def name(self, kind: str, output: str) -> str:
+        """Feature name, e.g. gyro1.5_roll; `raw` marks a window fit without the bias term."""
+        return f"{kind}{self.ahead_s:g}{'' if self.bias else 'raw'}_{output}"
 
 
 HW_HORIZONS = (Horizon(1.0, 0.3, 0.1), Horizon(1.0, 1.0, 0.5))
-GYRO_HORIZONS = (Horizon(0.5, 0.5, 0.3), Horizon(1.0, 1.5, 0.8), Horizon(1.0, 3.0, 1.5))
-ACCEL_HORIZONS = (Horizon(3.0, 0.5, 0.5), Horizon(5.0, 1.0, 1.0), Horizon(5.0, 2.0, 1.5))
+# Kinematic windows with the bias term are immune to sensor biases and to another sensor's
+# fault leaking in (an attitude error tilts the accelerometer's vertical: without the bias term
+# an angle fault raises the altitude residual for as long as the vehicle is tilted); the `raw`
+# gyro window, without it, sees slow drifts.
+GYRO_HORIZONS = (Horizon(0.5, 0.5, 0.3), Horizon(1.0, 1.5, 0.8), Horizon(1.0, 3.0, 1.5),
+                 Horizon(2.0, 3.0, 1.0, bias=False))
+ACCEL_HORIZONS = (Horizon(3.0, 0.2, 0.2), Horizon(5.0, 1.0, 1.0), Horizon(5.0, 2.0, 1.5))
+N_HW, N_GYRO, N_ACCEL = len(HW_HORIZONS), len(GYRO_HORIZONS), len(ACCEL_HORIZONS)
 NOISE_S, STUCK_S = 2.0, 1.0
 COLUMNS_ARR = np.asarray(COLUMNS, np.int64)
 #: Activity and noise levels are reported as log10(LOG_FLOOR + RMS): they span decades, and a
@@ -67,9 +78,9 @@ ANGLES = OUTPUTS[1:]
 
 #: Feature names in order; the first four are the residuals at the shortest HW horizon.
 FEATURES: tuple[str, ...] = (
-    *(f"hw{h.ahead_s:g}_{o}" for h in HW_HORIZONS for o in OUTPUTS),
-    *(f"gyro{h.ahead_s:g}_{o}" for h in GYRO_HORIZONS for o in ANGLES),
-    *(f"accel{h.ahead_s:g}_z" for h in ACCEL_HORIZONS),
+    *(h.name("hw", o) for h in HW_HORIZONS for o in OUTPUTS),
+    *(h.name("gyro", o) for h in GYRO_HORIZONS for o in ANGLES),
+    *(h.name("accel", "z") for h in ACCEL_HORIZONS),
     *(f"activity_{o}" for o in OUTPUTS),
     *(f"noise_{o}" for o in OUTPUTS),
     *(f"stuck_{o}" for o in OUTPUTS),
@@ -79,7 +90,7 @@ N_FEATURES = len(FEATURES)
 
 
 def _specs(rate_hz: float) -> np.ndarray:
-    """(n, 3) int array of (nfit, h, m): HW horizons, then gyro, then accel horizons."""
+    """(n, 4) int array of (nfit, h, m, bias): HW horizons, then gyro, then accel horizons."""
     return np.array([h.samples(rate_hz) for h in (*HW_HORIZONS, *GYRO_HORIZONS, *ACCEL_HORIZONS)], np.int64)
 
 
@@ -146,17 +157,17 @@ def _solve(g, r, n, out):
 
 
 @kernel
-def window_residual(y, v, x, c0, c1, a, b, c, k, nfit, h, m, na, out_x, out_v, mapped):
+def window_residual(y, v, x, c0, c1, a, b, c, k, nfit, h, m, na, bias, out_x, out_v, mapped):
     """Mean over ticks k-m+1..k of y - prediction. The prediction runs F(q) v = B(q) x + c + d
     (F = (1 - q^-1)(1 - a q^-1) for na = 2, 1 - q^-1 for na = 1; B over columns c0:c1 of x) from
-    tick s = k-h-nfit, with its na initial values and a constant disturbance d fitted by least
-    squares to v over s..k-h. The disturbance absorbs what the inputs do not explain and is nearly
+    tick s = k-h-nfit, with its na initial values and (with `bias`) a constant disturbance d
+    fitted by least squares to v over s..k-h. The disturbance absorbs what the inputs do not explain and is nearly
     constant over seconds: wind for the HW blocks, a gyro bias, or the vertical-acceleration bias
     that an attitude error leaves in the accelerometer channel (so an angle fault does not read as
     an altitude fault). With `mapped`, v = h^-1(y) and the prediction goes back through h."""
     s = k - h - nfit
     n = h + nfit + 1
-    nb = na + 1
+    nb = na + (1 if bias else 0)
     basis = np.zeros((n + 2, 4))  # forced; v[s-1] = 1; v[s-2] = 1 (na = 2); unit disturbance
     basis[1, 1] = 1.0
     if na == 2:
@@ -203,23 +214,23 @@ def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, dt, n_noise
     ones[:, 0] = dt
     acc_b = np.full((1, 2), 0.5 * dt * dt)
     i = 0
-    for hz in range(2):
+    for hz in range(N_HW):
         nfit, h, m = specs[hz, 0], specs[hz, 1], specs[hz, 2]
         for j in range(4):
             # residual in output space: y - h(v_pred), v fitted in the output map's inverse space
             out[i] = window_residual(y[:, j], v[:, j], x, COLUMNS_ARR[j], COLUMNS_ARR[j + 1], a[j], b, c[j],
-                                     k, nfit, h, m, 2, out_x[j], out_v[j], True)
+                                     k, nfit, h, m, 2, True, out_x[j], out_v[j], True)
             i += 1
-    for hz in range(2, 5):
-        nfit, h, m = specs[hz, 0], specs[hz, 1], specs[hz, 2]
+    for hz in range(N_HW, N_HW + N_GYRO):
+        nfit, h, m, bias = specs[hz, 0], specs[hz, 1], specs[hz, 2], specs[hz, 3] == 1
         for j in range(3):
             out[i] = window_residual(y[:, j + 1], y[:, j + 1], rates, j, j + 1, 0.0, ones, 0.0, k, nfit, h, m, 1,
-                                     out_x[0], out_v[0], False)
+                                     bias, out_x[0], out_v[0], False)
             i += 1
     up2 = up.reshape(up.size, 1)
-    for hz in range(5, 8):
-        nfit, h, m = specs[hz, 0], specs[hz, 1], specs[hz, 2]
-        out[i] = window_residual(y[:, 0], y[:, 0], up2, 0, 1, 1.0, acc_b, 0.0, k, nfit, h, m, 2,
+    for hz in range(N_HW + N_GYRO, N_HW + N_GYRO + N_ACCEL):
+        nfit, h, m, bias = specs[hz, 0], specs[hz, 1], specs[hz, 2], specs[hz, 3] == 1
+        out[i] = window_residual(y[:, 0], y[:, 0], up2, 0, 1, 1.0, acc_b, 0.0, k, nfit, h, m, 2, bias,
                                  out_x[0], out_v[0], False)
         i += 1
     # activity: RMS over the stuck window of the change of vertical acceleration and of the gyro

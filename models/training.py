@@ -128,7 +128,7 @@ def fit_classifier(hw: HammersteinWiener, rows: list[tuple[np.ndarray, np.ndarra
     index = np.array([FEATURES.index(f) for f in feats])
     x_tr, y_tr, w_tr = stack(split["train"])
     healthy = x_tr[y_tr == 0][:, index]
-    floor = np.array([SCALE_FLOOR.get(f.split("_")[0].rstrip("0123456789."), 1e-6) for f in feats])
+    floor = np.array([next((v for k, v in SCALE_FLOOR.items() if f.startswith(k)), 1e-6) for f in feats])
     mean, std = healthy.mean(axis=0), np.maximum(healthy.std(axis=0), floor)
     n_hidden = 10 if baseline else hidden
     bundle = Bundle(hw, MLP(len(feats), n_hidden, feature_names=feats), feats, mean, std)

@@ -15,7 +15,9 @@ NONE = np.array([0.96, 0.01, 0.01, 0.01, 0.01])
 
 
 #: Short clearing and no hold-off: the windows these tests step through by hand.
-SHORT = DecisionRule(clear_k=20, clear_n=20, holdoff=0)
+SHORT = DecisionRule(clear_k=20, clear_n=20, holdoff=0, z_k_of=5, z_n_window=6)
+#: The default rule with z under the same persistence as the angles (most tests use class z).
+SAME = DecisionRule(z_k_of=5, z_n_window=6)
 
 def fault(cls: int, p: float) -> np.ndarray:
     """A probability row with ``p`` on class ``cls`` and the rest spread over the others."""
@@ -34,13 +36,13 @@ def feed(decider: Decider, rows, t0: float = 0.0) -> list[tuple[int, Event]]:
 
 def test_four_of_six_does_not_fire():
     rows = [fault(1, 0.95), NONE, fault(1, 0.95), fault(1, 0.95), NONE, fault(1, 0.95)]
-    assert feed(Decider(DecisionRule(), sysid=1), rows) == []
+    assert feed(Decider(SAME, sysid=1), rows) == []
 
 
 def test_five_of_six_fires_once_at_the_fifth_evidence_tick():
     ps = [0.91, 0.95, None, 0.93, 0.99, 0.97]
     rows = [NONE if p is None else fault(2, p) for p in ps]
-    events = feed(Decider(DecisionRule(), sysid=3), rows)
+    events = feed(Decider(SAME, sysid=3), rows)
     assert len(events) == 1
     i, e = events[0]
     assert i == 5
@@ -50,23 +52,23 @@ def test_five_of_six_fires_once_at_the_fifth_evidence_tick():
 
 def test_below_threshold_probability_is_not_evidence():
     rows = [fault(1, 0.95)] * 4 + [fault(1, 0.89)] * 10
-    assert feed(Decider(), rows) == []
+    assert feed(Decider(SAME), rows) == []
 
 
 def test_short_blip_never_fires():
     rows = [NONE] * 10 + [fault(3, 0.99)] * 4 + [NONE] * 10 + [fault(3, 0.99)] * 4 + [NONE] * 10
-    assert feed(Decider(), rows) == []
+    assert feed(Decider(SAME), rows) == []
 
 
 def test_latched_fault_is_not_declared_again():
-    d = Decider()
+    d = Decider(SAME)
     events = feed(d, [fault(4, 0.99)] * 50)
     assert [(i, e.event, e.fault) for i, e in events] == [(4, EventKind.FAULT_DETECTED, "yaw")]
     assert d.active == {"yaw"}
 
 
 def test_fault_clears_after_clear_window():
-    d = Decider(DecisionRule(clear_k=20, clear_n=20))
+    d = Decider(DecisionRule(clear_k=20, clear_n=20, z_k_of=5, z_n_window=6))
     events = feed(d, [fault(1, 0.99)] * 5 + [fault(1, 0.15)] * 19)
     assert [e.event for _, e in events] == [EventKind.FAULT_DETECTED]  # 19 clearing ticks: still latched
     assert d.active == {"z"}
@@ -109,20 +111,20 @@ def test_two_faults_latch_independently():
 
 
 def test_no_evidence_ticks_do_not_accumulate():
-    d = Decider()
+    d = Decider(SAME)
     rows = [fault(1, 0.99)] * 4 + [None] * 3 + [fault(1, 0.99)]
     assert feed(d, rows) == []  # the None ticks pushed the early evidence out of the 6-tick window
 
 
 def test_nan_probabilities_count_as_no_evidence():
     rows = [fault(1, 0.99)] * 4 + [np.full(5, np.nan)] + [fault(1, 0.99)]
-    events = feed(Decider(), rows)
+    events = feed(Decider(SAME), rows)
     assert [(i, e.event) for i, e in events] == [(5, EventKind.FAULT_DETECTED)]
     assert events[0][1].confidence == pytest.approx(0.99)
 
 
 def test_no_evidence_ticks_do_not_clear():
-    d = Decider()
+    d = Decider(SAME)
     feed(d, [fault(1, 0.99)] * 5)
     assert feed(d, [None] * 100, t0=1.0) == []
     assert d.active == {"z"}
@@ -197,11 +199,11 @@ def test_invalid_rule_rejected(kwargs):
 
 def test_wrong_probability_length_rejected():
     with pytest.raises(ValueError, match="5 entries"):
-        Decider().update(0.0, np.ones(4) / 4)
+        Decider(SAME).update(0.0, np.ones(4) / 4)
 
 
 def test_custom_rule_two_of_three():
-    rule = DecisionRule(p_detect=0.8, k_of=2, n_window=3, p_clear=0.3, clear_k=2, clear_n=3)
+    rule = DecisionRule(p_detect=0.8, k_of=2, n_window=3, z_k_of=2, z_n_window=3, p_clear=0.3, clear_k=2, clear_n=3)
     rows = [fault(1, 0.85), NONE, fault(1, 0.9), NONE, fault(1, 0.1), NONE]
     events = feed(Decider(rule, sysid=2), rows)
     assert [(i, e.event) for i, e in events] == [(2, EventKind.FAULT_DETECTED), (4, EventKind.FAULT_CLEARED)]
@@ -209,7 +211,7 @@ def test_custom_rule_two_of_three():
 
 
 def test_holdoff_delays_a_second_sensor_but_not_for_ever():
-    rule = DecisionRule(holdoff=10)
+    rule = DecisionRule(holdoff=10, z_k_of=5, z_n_window=6)
     rows = [fault(1, 0.99)] * 5 + [np.array([0.0, 0.01, 0.99, 0.0, 0.0])] * 12
     events = [(i, e.fault) for i, e in feed(Decider(rule), rows)]
     assert events == [(4, "z"), (15, "roll")]  # roll had 5 of 6 at tick 9, declared once 10 ticks passed
@@ -223,3 +225,9 @@ def test_holdoff_must_be_a_non_negative_integer():
 def test_a_second_fault_needs_stronger_evidence_while_one_is_latched():
     rows = [fault(1, 0.99)] * 5 + [np.array([0.0, 0.05, 0.95, 0.0, 0.0])] * 10
     assert [(i, e.fault) for i, e in feed(Decider(SHORT), rows)] == [(4, "z")]  # 0.95 < p_second
+
+
+def test_z_needs_its_own_longer_persistence_by_default():
+    rows = [fault(1, 0.99)] * 7 + [NONE] + [fault(1, 0.99)] * 2
+    assert [(i, e.fault) for i, e in feed(Decider(), rows)] == [(8, "z")]  # the 8th of the last 9
+    assert [(i, e.fault) for i, e in feed(Decider(), [fault(2, 0.99)] * 5)] == [(4, "roll")]
