@@ -65,10 +65,11 @@ def main() -> None:
                 ax.axvline(e.t, color="r" if detected else "g", ls="-" if detected else ":", lw=0.8)
             ax.set_ylabel(label, fontsize=8)
             if row == 0:
-                ax.set_title(f"{sensor}: abrupt +0.1 at {ONSET:g} s (black); detected (red), cleared (green)",
-                             fontsize=9)
+                ax.set_title(f"{sensor} sensor: abrupt +0.1 at {ONSET:g} s", fontsize=10)
         axes[2, col].set_xlabel("flight time (s)")
         axes[2, col].set_ylim(-0.05, 1.05)
+    fig.suptitle("held-out sines flights, example noise and wind; black: onset, red: fault_detected, "
+                 "green: fault_cleared", fontsize=11)
     fig.tight_layout()
     path = out / "residuals_by_class.png"
     fig.savefig(path, dpi=90)

@@ -157,7 +157,15 @@ def _solve(g, r, n, out):
 
 
 @kernel
-def window_residual(y, v, x, c0, c1, a, b, c, k, nfit, h, m, na, bias, out_x, out_v, mapped):
+def _column(na, p):
+    """Basis column of fitted parameter p: (v[s-1], v[s-2], disturbance) or (v[s-1], disturbance)."""
+    if na == 2:
+        return p + 1
+    return 1 if p == 0 else 3
+
+
+@kernel
+def window_residual(y, v, x, c0, c1, a, b, c, k, nfit, h, m, na, bias, out_x, out_v, mapped, work, gram, rhs, coef):
     """Mean over ticks k-m+1..k of y - prediction. The prediction runs F(q) v = B(q) x + c + d
     (F = (1 - q^-1)(1 - a q^-1) for na = 2, 1 - q^-1 for na = 1; B over columns c0:c1 of x) from
     tick s = k-h-nfit, with its na initial values and (with `bias`) a constant disturbance d
@@ -168,7 +176,10 @@ def window_residual(y, v, x, c0, c1, a, b, c, k, nfit, h, m, na, bias, out_x, ou
     s = k - h - nfit
     n = h + nfit + 1
     nb = na + (1 if bias else 0)
-    basis = np.zeros((n + 2, 4))  # forced; v[s-1] = 1; v[s-2] = 1 (na = 2); unit disturbance
+    basis = work  # rows 0..n+1: forced; v[s-1] = 1; v[s-2] = 1 (na = 2); unit disturbance
+    for i in range(n + 2):
+        for q in range(4):
+            basis[i, q] = 0.0
     basis[1, 1] = 1.0
     if na == 2:
         basis[0, 2] = 1.0
@@ -186,23 +197,24 @@ def window_residual(y, v, x, c0, c1, a, b, c, k, nfit, h, m, na, bias, out_x, ou
             basis[i + 2, 1] = basis[i + 1, 1]
             basis[i + 2, 3] = basis[i + 1, 3] + 1.0
         basis[i + 2, 0] += acc
-    cols = np.array([1, 2, 3]) if na == 2 else np.array([1, 3, 0])
-    gram = np.zeros((3, 3))
-    rhs = np.zeros(3)
+    for p in range(3):
+        rhs[p] = 0.0
+        coef[p] = 0.0
+        for q in range(3):
+            gram[p, q] = 0.0
     for i in range(nfit + 1):
         d = v[s + i] - basis[i + 2, 0]
         for p in range(nb):
-            bp = basis[i + 2, cols[p]]
+            bp = basis[i + 2, _column(na, p)]
             rhs[p] += bp * d
             for q in range(nb):
-                gram[p, q] += bp * basis[i + 2, cols[q]]
-    coef = np.zeros(3)
+                gram[p, q] += bp * basis[i + 2, _column(na, q)]
     _solve(gram, rhs, nb, coef)
     total = 0.0
     for i in range(n - m, n):
         pred = basis[i + 2, 0]
         for p in range(nb):
-            pred += coef[p] * basis[i + 2, cols[p]]
+            pred += coef[p] * basis[i + 2, _column(na, p)]
         total += y[s + i] - (pwl(out_x, out_v, pred) if mapped else pred)
     return total / m
 
@@ -210,6 +222,11 @@ def window_residual(y, v, x, c0, c1, a, b, c, k, nfit, h, m, na, bias, out_x, ou
 @kernel
 def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, dt, n_noise, n_stuck, out):
     """All N_FEATURES at tick k from the histories (rows <= k); the caller guarantees the history."""
+    rows = 0
+    for hz in range(specs.shape[0]):
+        rows = max(rows, specs[hz, 0] + specs[hz, 1] + 3)
+    work = np.empty((rows, 4))  # scratch of the window fits
+    gram, rhs, coef = np.empty((3, 3)), np.empty(3), np.empty(3)
     ones = np.zeros((3, 2))  # angle_k - angle_{k-1} = T * mean Euler rate of interval k
     ones[:, 0] = dt
     acc_b = np.full((1, 2), 0.5 * dt * dt)
@@ -219,19 +236,19 @@ def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, dt, n_noise
         for j in range(4):
             # residual in output space: y - h(v_pred), v fitted in the output map's inverse space
             out[i] = window_residual(y[:, j], v[:, j], x, COLUMNS_ARR[j], COLUMNS_ARR[j + 1], a[j], b, c[j],
-                                     k, nfit, h, m, 2, True, out_x[j], out_v[j], True)
+                                     k, nfit, h, m, 2, True, out_x[j], out_v[j], True, work, gram, rhs, coef)
             i += 1
     for hz in range(N_HW, N_HW + N_GYRO):
         nfit, h, m, bias = specs[hz, 0], specs[hz, 1], specs[hz, 2], specs[hz, 3] == 1
         for j in range(3):
             out[i] = window_residual(y[:, j + 1], y[:, j + 1], rates, j, j + 1, 0.0, ones, 0.0, k, nfit, h, m, 1,
-                                     bias, out_x[0], out_v[0], False)
+                                     bias, out_x[0], out_v[0], False, work, gram, rhs, coef)
             i += 1
     up2 = up.reshape(up.size, 1)
     for hz in range(N_HW + N_GYRO, N_HW + N_GYRO + N_ACCEL):
         nfit, h, m, bias = specs[hz, 0], specs[hz, 1], specs[hz, 2], specs[hz, 3] == 1
         out[i] = window_residual(y[:, 0], y[:, 0], up2, 0, 1, 1.0, acc_b, 0.0, k, nfit, h, m, 2, bias,
-                                 out_x[0], out_v[0], False)
+                                 out_x[0], out_v[0], False, work, gram, rhs, coef)
         i += 1
     # activity: RMS over the stuck window of the change of vertical acceleration and of the gyro
     # rates (kinematic residuals are least exact in hard manoeuvres; this tells the classifier when)
@@ -287,10 +304,32 @@ def prepare_all(y, g, u, f, reset, dt, in_x, in_v, out_x, out_v, x, v, rates, up
 
 
 @kernel
-def shift_rows(a):
-    """Drop row 0 of a ring-less history buffer and free its last row."""
-    for i in range(a.shape[0] - 1):
-        a[i] = a[i + 1]
+def stream_push(yb, gb, xb, vb, rb, ub, y, g, u, f, first, dt, in_x, in_v, out_x, out_v, scratch, w):
+    """Append one tick to the history buffers (oldest row dropped) and prepare its row; False (and
+    nothing appended) when its outputs, gyro or inputs are not all finite."""
+    for i in range(4):
+        if not (math.isfinite(y[i]) and math.isfinite(u[i])):
+            return False
+    for i in range(3):
+        if not math.isfinite(g[i]):
+            return False
+    last = yb.shape[0] - 1
+    for i in range(last):
+        yb[i] = yb[i + 1]
+        gb[i] = gb[i + 1]
+        xb[i] = xb[i + 1]
+        vb[i] = vb[i + 1]
+        rb[i] = rb[i + 1]
+        ub[i] = ub[i + 1]
+    yb[last] = y
+    gb[last] = g
+    fc = np.empty(3)
+    for i in range(3):
+        fc[i] = f[i] if math.isfinite(f[i]) else 0.0
+    prev = last if first else last - 1
+    ub[last] = prepare_row(yb[prev], yb[last], gb[prev], gb[last], u, fc, dt, in_x, in_v, out_x, out_v,
+                           xb[last], vb[last], rb[last], scratch, w)
+    return True
 
 
 @dataclass(frozen=True)
@@ -335,7 +374,7 @@ def flight_features(model: ModelArrays, flight: Flight) -> np.ndarray:
     """(N, N_FEATURES) raw features of a whole flight; NaN rows where history is too short."""
     n = flight.n
     x, v, rates, up = np.empty((n, N_REGRESSORS)), np.empty((n, 4)), np.empty((n, 3)), np.empty(n)
-    accel = np.nan_to_num(flight.accel)
+    accel = np.where(np.isfinite(flight.accel), flight.accel, 0.0)
     prepare_all(flight.y, flight.gyro, flight.u, accel, flight.reset | (clean_run(flight) <= 1), model.dt,
                 model.in_x, model.in_v, model.out_x, model.out_v, x, v, rates, up)
     out = np.full((n, N_FEATURES), np.nan)
@@ -362,27 +401,18 @@ class ResidualGenerator:
 
     def update(self, tick: Tick) -> np.ndarray | None:
         """The raw feature vector at this tick, or None while there is not enough clean history."""
-        ok = np.all(np.isfinite(tick.y)) and np.all(np.isfinite(tick.gyro)) and np.all(np.isfinite(tick.u))
-        if not ok:
+        m = self.model
+        first = tick.reset or self.run == 0
+        if not stream_push(self._y, self._g, self._x, self._v, self._rates, self._up, tick.y, tick.gyro, tick.u,
+                           tick.accel, first, m.dt, m.in_x, m.in_v, m.out_x, m.out_v, self._scratch, self._w):
             self.run = 0
             return None
-        self.run = 1 if (tick.reset or self.run == 0) else self.run + 1
-        for buf in (self._y, self._g, self._x, self._v, self._rates):
-            shift_rows(buf)
-        shift_rows(self._up)
-        last = self._y.shape[0] - 1
-        self._y[last], self._g[last] = tick.y, tick.gyro
-        prev = last if self.run == 1 else last - 1
-        m = self.model
-        accel = np.nan_to_num(tick.accel)
-        self._up[last] = prepare_row(self._y[prev], self._y[last], self._g[prev], self._g[last], tick.u, accel, m.dt,
-                                     m.in_x, m.in_v, m.out_x, m.out_v, self._x[last], self._v[last],
-                                     self._rates[last], self._scratch, self._w)
+        self.run = 1 if first else self.run + 1
         if self.run < self.need:
             return None
         out = np.empty(N_FEATURES)
-        features_at(last, self._y, self._x, self._v, self._rates, self._up, m.a, m.b, m.c, m.out_x, m.out_v,
-                    self._specs, m.dt, self._noise, self._stuck, out)
+        features_at(self._y.shape[0] - 1, self._y, self._x, self._v, self._rates, self._up, m.a, m.b, m.c, m.out_x,
+                    m.out_v, self._specs, m.dt, self._noise, self._stuck, out)
         return out
 
 
