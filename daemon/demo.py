@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TextIO
 
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
 
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.decision import Event, EventKind
@@ -18,6 +19,7 @@ from quadfdi.models.pipeline import Pipeline
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
 from quadfdi.sim.stream import StreamResult, stream_live
+from quadfdi.sim.telemetry import flight_packets
 
 
 def demo_scenario(duration: float) -> Scenario:
@@ -64,6 +66,14 @@ def _listen(url: str, stop: threading.Event, out: TextIO, pipeline: Pipeline) ->
         conn.close()
 
 
+def _warm_up(bundle: Bundle) -> None:
+    """Run a short flight through a throwaway pipeline, so that compiling its kernels (seconds on a
+    fresh checkout) happens before the stream starts rather than while packets pile up."""
+    parser = mavlink.MAVLink(None)
+    scenario = Scenario.from_dict({"duration_s": 12.0, "rate_hz": 10, "reference": QUICK_REFERENCES["hover"]})
+    Pipeline(bundle).run(m for p in flight_packets(simulate(scenario)) for m in parser.parse_buffer(p.data) or ())
+
+
 def run_demo(speed: float, duration: float, port: int, tlog: Path, out: TextIO) -> StreamResult:
     """Fly the demo scenario live to 127.0.0.1:port, printing what the listener receives."""
     scenario = demo_scenario(duration)
@@ -71,7 +81,9 @@ def run_demo(speed: float, duration: float, port: int, tlog: Path, out: TextIO) 
               + ", ".join(f"{f.sensor} {f.kind.value} {f.magnitude:+g} at {f.onset_s:g} s" for f in scenario.faults)
               + "\n")
     stop = threading.Event()
-    pipeline = Pipeline(Bundle.load())
+    bundle = Bundle.load()
+    _warm_up(bundle)
+    pipeline = Pipeline(bundle)
     listener = threading.Thread(target=_listen, args=(f"udpin:127.0.0.1:{port}", stop, out, pipeline), daemon=True)
     listener.start()
     try:
