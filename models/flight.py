@@ -47,6 +47,15 @@ class Flight:
                       self.u[start:stop], reset)
 
     @classmethod
+    def concat(cls, flights: list[Flight]) -> Flight:
+        """Several flights end to end as one; each one's first tick restarts the state."""
+        if not flights:
+            return cls.from_ticks([])
+        parts = [f.slice(0, f.n) for f in flights]
+        return cls(*(np.concatenate([getattr(f, name) for f in parts])
+                     for name in ("t", "y", "gyro", "accel", "u", "reset")))
+
+    @classmethod
     def from_log(cls, log: FlightLog) -> Flight:
         """The telemetry of a simulated flight, at MAVLink's float32 precision."""
         def f32(a: np.ndarray) -> np.ndarray:

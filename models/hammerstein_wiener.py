@@ -108,7 +108,9 @@ class HammersteinWiener:
     # -- fitting ---------------------------------------------------------------------------
     def fit(self, flights: list[Flight]) -> HammersteinWiener:
         """Identify all four blocks from fault-free flights (concatenated; each starts afresh)."""
-        flight = _concat(flights)
+        if not flights:
+            raise DataError("no flights to identify from")
+        flight = Flight.concat(flights)
         check_identifiable(flight)
         self.rate_hz = flight.rate_hz
         w_all = regressors(flight)
@@ -122,7 +124,7 @@ class HammersteinWiener:
         if self.max_nfev == 0:
             return start
         theta0 = start.pack()
-        ref = start.pack()
+        ref = theta0.copy()
         scale = np.maximum(np.abs(ref), 1e-3)
         y_scale = max(float(np.std(y)), 1e-6)
         weight = np.sqrt(RIDGE * y.size)
@@ -268,10 +270,3 @@ def _sse(model: OutputModel, w: np.ndarray, y: np.ndarray, reset: np.ndarray) ->
     err = model.simulate(w, y, reset) - y
     return float(np.sum(err * err)) if np.all(np.isfinite(err)) else np.inf
 
-
-def _concat(flights: list[Flight]) -> Flight:
-    if not flights:
-        raise DataError("no flights to identify from")
-    parts = [f.slice(0, f.n) for f in flights]
-    return Flight(*(np.concatenate([getattr(f, name) for f in parts])
-                    for name in ("t", "y", "gyro", "accel", "u", "reset")))

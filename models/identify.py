@@ -184,8 +184,8 @@ def identify_flights(flights: list[Flight], max_nfev: int = 60, progress: Progre
     if not flights:
         raise DataError("no flights to identify from")
     est, val = (_one_clock(part) for part in split_half(flights))
-    check_identifiable(_concat(est))
-    check_identifiable(_concat(val))
+    check_identifiable(Flight.concat(est))
+    check_identifiable(Flight.concat(val))
     return _run(est, val, None, max_nfev, progress, started)
 
 
@@ -206,10 +206,3 @@ def _one_clock(flights: list[Flight]) -> list[Flight]:
         end = float(t[-1])
     return out
 
-
-def _concat(flights: list[Flight]) -> Flight:
-    if not flights:
-        return Flight.from_ticks([])
-    parts = [f.slice(0, f.n) for f in flights]
-    return Flight(*(np.concatenate([getattr(f, name) for f in parts])
-                    for name in ("t", "y", "gyro", "accel", "u", "reset")))

@@ -35,17 +35,21 @@ class VehicleState:
     residuals: ResidualGenerator
     decider: Decider
     first_t: float | None = None
-    last_t: float | None = None
     ticks: int = 0  # ticks taken at the model rate
     classified: int = 0  # ticks with a class decision
     slow: int = 0  # ticks that came after one or more missing ticks
     no_inputs: int = 0  # ticks without control inputs
     filled: int = 0  # missing ticks filled in by interpolation
     gappy: float = 0.0  # running share of ticks that came after a gap
-    previous: Tick | None = None
+    previous: Tick | None = None  # the latest tick taken
     residual: np.ndarray | None = None  # latest shortest-horizon residuals (z, roll, pitch, yaw)
     proba: np.ndarray | None = None  # latest class probabilities
     events: list[Event] = field(default_factory=list)
+
+    @property
+    def last_t(self) -> float | None:
+        """Flight time of the latest tick taken."""
+        return None if self.previous is None else self.previous.t
 
     def applicability(self, rate_hz: float) -> str | None:
         """Why the model does not apply to this vehicle, or None when it does."""
@@ -98,9 +102,8 @@ class Pipeline:
         state.gappy = 0.9 * state.gappy + 0.1 * (missing > 0)
         late = missing > MAX_FILL or (missing > 0 and state.gappy > 0.5)
         state.slow += missing > 0
-        if state.previous is not None and not tick.reset and 0 < missing <= MAX_FILL:
+        if state.previous is not None and not (tick.reset or late) and missing > 0:
             self._fill(state, state.previous, tick, missing)
-        state.last_t = tick.t
         if state.first_t is None:
             state.first_t = tick.t
         state.ticks += 1

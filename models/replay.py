@@ -62,8 +62,6 @@ def replay(bundle: Bundle, source: Iterable[Any], on_event: Callable[[Event], An
     pipeline = Pipeline(bundle)
     summary = ReplaySummary()
     start = time.perf_counter()
-    first: dict[int, float] = {}
-    last: dict[int, float] = {}
     for item in source:
         summary.messages += 1
         for event in pipeline.feed(item.msg):
@@ -75,10 +73,9 @@ def replay(bundle: Bundle, source: Iterable[Any], on_event: Callable[[Event], An
     if progress is not None and summary.messages >= PROGRESS_EVERY:
         progress.write("\n")
     for sysid, state in pipeline.vehicles.items():
-        first.setdefault(sysid, state.first_t if state.first_t is not None else 0.0)
-        last[sysid] = state.last_t if state.last_t is not None else 0.0
+        span = 0.0 if state.first_t is None else state.last_t - state.first_t
         summary.vehicles[sysid] = {
-            "flight_s": round(last[sysid] - first[sysid], 3), "ticks": state.ticks, "classified": state.classified,
+            "flight_s": round(span, 3), "ticks": state.ticks, "classified": state.classified,
             "not_applicable": state.applicability(pipeline.model.rate_hz),
             "events": [e.to_dict() for e in state.events]}
     summary.wall_s = time.perf_counter() - start
