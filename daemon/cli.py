@@ -18,6 +18,7 @@ from quadfdi.sim.faults import MOTORS, SENSORS, FaultKind
 from quadfdi.sim.scenario import QUICK_REFERENCES, build_scenario
 from quadfdi.sim.stream import FlightSummary, fly
 
+from .alerts_display import alerts
 from .demo import run_demo
 
 
@@ -37,9 +38,12 @@ class _Group(click.Group):
 def main() -> None:
     """Sensor fault detection and isolation for MAVLink quadrotors.
 
-    A software-in-the-loop quadrotor (paper eq. 4, sliding-mode control) streams real MAVLink;
-    later stages identify a Hammerstein-Wiener model and classify sensor faults from residuals.
+    A software-in-the-loop quadrotor (paper eq. 4, sliding-mode control) streams real MAVLink; a
+    Hammerstein-Wiener model and an MLP name the faulty sensor; the daemon alerts ground stations.
     """
+
+
+main.add_command(alerts)
 
 
 def _parse_fault(text: str) -> dict[str, Any]:
@@ -166,16 +170,20 @@ def _print_summary(s: FlightSummary) -> None:
 @click.option("--port", type=click.IntRange(1024, 65535), default=14550, show_default=True,
               help="Loopback UDP port the simulator streams to.")
 @click.option("--tlog", type=click.Path(dir_okay=False, path_type=Path), default=Path("demo.tlog"),
-              show_default=True, help="Where to record the stream.")
-def demo(speed: float, duration: float, port: int, tlog: Path) -> None:
-    """Live demo: the simulator flies with a roll fault at 20 s and a yaw fault at 40 s and streams
-    over loopback UDP; a MAVLink listener prints what arrives once per second."""
+              show_default=True, help="Where the simulator records the stream it sends.")
+@click.option("--mcap", type=click.Path(path_type=Path), default=Path("demo.mcap"), show_default=True,
+              help="The daemon's MCAP log (a file, or a directory for a timestamped file).")
+def demo(speed: float, duration: float, port: int, tlog: Path, mcap: Path) -> None:
+    """Live demo on loopback: the simulator flies with a roll fault at 20 s and a yaw fault at 40 s,
+    the daemon detects them and sends STATUSTEXT alerts to the alert display (port + 1), which prints
+    them. Ends by itself after the flight; `quadfdi replay demo.mcap` then gives the same events."""
     if speed <= 0:
         raise click.BadParameter(f"must be > 0, got {speed:g}", param_hint="--speed")
     started = time.monotonic()
-    result = run_demo(speed=speed, duration=duration, port=port, tlog=tlog, out=sys.stdout)
-    click.echo(f"demo done in {time.monotonic() - started:.1f} s: {result.packets} packets sent, "
-               f"recorded to {tlog}")
+    flown, stats = run_demo(speed=speed, duration=duration, port=port, tlog=tlog, mcap=mcap, out=sys.stdout,
+                            color=sys.stdout.isatty())
+    click.echo(f"demo done in {time.monotonic() - started:.1f} s: {flown.packets} packets sent (tlog {tlog}), "
+               f"{stats.messages} received by the daemon, {len(stats.events)} events, MCAP {stats.mcap}")
 
 
 @main.command()
@@ -308,36 +316,136 @@ def evaluate(suite: str, model_dir: Path | None, as_json: bool) -> None:
     click.echo(report.to_json() if as_json else report.table())
 
 
+#: How each daemon option is spelled as a flag (the help and defaults come from daemon.config).
+_FLAG_KWARGS: dict[str, dict[str, Any]] = {
+    "listen": {"metavar": "URL"}, "alerts": {"multiple": True, "metavar": "udpout:HOST:PORT"},
+    "reply": {}, "mcap": {"metavar": "PATH"}, "model": {"metavar": "DIR"},
+    "events": {"metavar": "FILE"}, "repeat_s": {"type": float}, "residual_hz": {"type": float},
+    "altitude": {"metavar": "SOURCE"}, "inputs": {"metavar": "SOURCE"}, "gap_s": {"type": float},
+    "stale_s": {"type": float},
+}
+
+
+def _daemon_options(func):
+    """The daemon's options as flags; an absent flag falls through to env, config file and default."""
+    from .config import OPTIONS
+
+    for option in reversed(OPTIONS):
+        name = "--" + option.name.replace("_", "-")
+        decls = [f"{name}/--no-{option.name}" if isinstance(option.default, bool) else name, option.name]
+        func = click.option(*decls, help=f"{option.help} [default: {_default_text(option.default)}]",
+                            default=None, **_FLAG_KWARGS[option.name])(func)
+    return click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
+                        help="TOML config file (default: /etc/quadfdi/quadfdi.toml when present).")(func)
+
+
+def _default_text(value: Any) -> str:
+    return "none" if value in (None, ()) else str(value).lower() if isinstance(value, bool) else str(value)
+
+
+@main.command()
+@_daemon_options
+def daemon(config_path: Path | None, **flags: Any) -> None:
+    """Monitor live MAVLink telemetry: detect and isolate sensor faults, alert ground stations with
+    STATUSTEXT, log everything to MCAP, print events as JSON lines.
+
+    Options come from flags, then environment QUADFDI_<OPTION>, then the config file, then defaults
+    (`quadfdi config show` prints the result). SIGTERM and Ctrl-C stop it cleanly, finishing the MCAP.
+
+    \b
+    Examples:
+      quadfdi daemon --listen udpin:0.0.0.0:14550 --alerts udpout:192.168.1.10:14550
+      quadfdi daemon --listen udpin:127.0.0.1:14550 --mcap /var/log/quadfdi/ --events events.jsonl
+    """
+    import signal
+    import threading
+
+    from .config import resolve
+    from .service import run_daemon
+
+    cfg, _ = resolve(flags, config_path)
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+
+    def ready(link: Any) -> None:
+        host, port = link.address[:2]
+        click.echo(f"daemon: model loaded, listening on {link.endpoint.mode}:{host}:{port}"
+                   + (f", alerts also to {', '.join(cfg.alerts)}" if cfg.alerts else ""), err=True)
+
+    try:
+        stats = run_daemon(cfg, stop=stop, on_ready=ready)
+    except KeyboardInterrupt:
+        click.echo("daemon: interrupted", err=True)
+        sys.exit(130)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    click.echo(f"daemon: stopped after {stats.messages} messages, {len(stats.events)} events"
+               + (f", MCAP {stats.mcap}" if stats.mcap else ""), err=True)
+
+
+@main.group()
+def config() -> None:
+    """Show the daemon's effective configuration, or check a config file."""
+
+
+@config.command("show")
+@_daemon_options
+def config_show(config_path: Path | None, **flags: Any) -> None:
+    """Print the effective configuration and where each value came from (flag, env, file, default)."""
+    from .config import resolve, show
+
+    click.echo(show(*resolve(flags, config_path)))
+
+
+@config.command("check")
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+def config_check(file: Path) -> None:
+    """Validate a config file: one line per problem (unknown key, wrong type, out of range), exit 2."""
+    from .config import check_file
+
+    problems = check_file(file)
+    for line in problems:
+        click.echo(line, err=True)
+    if problems:
+        sys.exit(2)
+    click.echo(f"{file}: ok")
+
+
 @main.command()
 @click.argument("flight", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path),
               help="Model directory (default: the committed default model).")
 @click.option("--events", "events_path", type=click.Path(dir_okay=False, path_type=Path),
               help="Write the events as JSON lines here instead of stdout.")
+@click.option("--mcap", "mcap_path", metavar="PATH",
+              help="Also write an MCAP log of the replay (a file, or a directory ending in /).")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the summary as JSON on stdout (the events then need --events).")
-def replay(flight: Path, model_dir: Path | None, events_path: Path | None, as_json: bool) -> None:
+def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_path: str | None,
+           as_json: bool) -> None:
     """Run the detection pipeline on a recorded flight (.tlog, or .mcap with /mavlink/raw) as fast
     as the CPU goes; events go out as JSON lines, a summary goes to stderr.
 
     \b
     Examples:
       quadfdi replay flight.tlog
-      quadfdi replay flight.tlog --events events.jsonl --json
+      quadfdi replay run.mcap --events events.jsonl --json
     """
     from quadfdi.models.bundle import Bundle
-    from quadfdi.models.replay import replay as run_replay
 
+    from .mcap_log import McapLog
+    from .monitor import replay as run_replay
     from .sources import open_source
 
     if as_json and events_path is None:
         raise click.UsageError("--json prints the summary on stdout: give --events FILE for the events")
     bundle = Bundle.load(model_dir)
     source = open_source(flight)
+    log = McapLog(mcap_path) if mcap_path is not None else None
     out = open(events_path, "w") if events_path is not None else sys.stdout  # noqa: SIM115
     try:
-        summary = run_replay(bundle, source, lambda e: (out.write(e.to_json() + "\n"), out.flush()),
-                             progress=sys.stderr if sys.stderr.isatty() else None)
+        summary = run_replay(bundle, source, on_event=lambda e: (out.write(e.to_json() + "\n"), out.flush()),
+                             log=log, progress=sys.stderr if sys.stderr.isatty() else None)
     finally:
         if out is not sys.stdout:
             out.close()

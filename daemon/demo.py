@@ -1,25 +1,28 @@
-"""`quadfdi demo`: the simulator streams a faulty flight over loopback UDP; a MAVLink listener
-feeds what arrives to the detection pipeline (the default model) and prints, once per flight
-second, what it receives and, as they happen, the faults it finds. (The full daemon, with
-STATUSTEXT alerts and MCAP logging, replaces this listener in a later issue.)"""
+"""`quadfdi demo`: the whole product on loopback. The simulator flies a faulty flight in real time
+to the daemon, which sends its STATUSTEXT alerts to the alert display; the daemon writes an MCAP and
+the simulator a tlog, and the demo ends by itself after the flight.
+
+    simulator --udp 127.0.0.1:PORT--> daemon --alerts udp 127.0.0.1:PORT+1--> alert display
+"""
 
 from __future__ import annotations
 
-import math
 import threading
+import time
 from pathlib import Path
 from typing import TextIO
 
-from pymavlink import mavutil
-from pymavlink.dialects.v20 import common as mavlink
-
-from quadfdi.models.bundle import Bundle
-from quadfdi.models.decision import Event, EventKind
-from quadfdi.models.pipeline import Pipeline
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
 from quadfdi.sim.stream import StreamResult, stream_live
-from quadfdi.sim.telemetry import flight_packets
+
+from .alerts_display import run_alerts
+from .config import DaemonConfig
+from .service import DaemonStats, run_daemon
+
+#: How long after the last packet the daemon and the display keep running (late alerts).
+LINGER_S = 1.0
+READY_TIMEOUT_S = 60.0
 
 
 def demo_scenario(duration: float) -> Scenario:
@@ -34,60 +37,48 @@ def demo_scenario(duration: float) -> Scenario:
     }, source="demo")
 
 
-def describe(event: Event) -> str:
-    """The line the demo prints for an event (the daemon's STATUSTEXT wording)."""
-    if event.event is EventKind.FAULT_DETECTED:
-        return f"FDI: {event.fault} sensor fault (p={event.confidence:.2f})"
-    return f"FDI: {event.fault} sensor OK"
-
-
-def _listen(url: str, stop: threading.Event, out: TextIO, pipeline: Pipeline) -> None:
-    conn = mavutil.mavlink_connection(url)
-    last_second = -1
-    latest: dict[str, object] = {}
-    try:
-        while not stop.is_set():
-            msg = conn.recv_match(blocking=True, timeout=0.2)
-            if msg is None or msg.get_type() == "BAD_DATA":
-                continue
-            for event in pipeline.feed(msg):
-                out.write(f"t={event.t:6.1f}s  sys {event.sysid}  >>> {describe(event)}\n")
-                out.flush()
-            latest[msg.get_type()] = msg
-            if msg.get_type() == "ATTITUDE" and msg.time_boot_ms // 1000 != last_second and "ALTITUDE" in latest:
-                last_second = msg.time_boot_ms // 1000
-                alt = latest["ALTITUDE"].altitude_relative
-                controls = getattr(latest.get("ACTUATOR_CONTROL_TARGET"), "controls", [math.nan] * 4)
-                out.write(f"t={msg.time_boot_ms / 1000:6.1f}s  sys {msg.get_srcSystem()}  z={alt:6.3f} m  "
-                          f"roll={msg.roll:+.3f} pitch={msg.pitch:+.3f} yaw={msg.yaw:+.3f} rad  "
-                          f"U_z={controls[3]:5.2f} N\n")
-                out.flush()
-    finally:
-        conn.close()
-
-
-def _warm_up(bundle: Bundle) -> None:
-    """Run a short flight through a throwaway pipeline, so that compiling its kernels (seconds on a
-    fresh checkout) happens before the stream starts rather than while packets pile up."""
-    parser = mavlink.MAVLink(None)
-    scenario = Scenario.from_dict({"duration_s": 12.0, "rate_hz": 10, "reference": QUICK_REFERENCES["hover"]})
-    Pipeline(bundle).run(m for p in flight_packets(simulate(scenario)) for m in parser.parse_buffer(p.data) or ())
-
-
-def run_demo(speed: float, duration: float, port: int, tlog: Path, out: TextIO) -> StreamResult:
-    """Fly the demo scenario live to 127.0.0.1:port, printing what the listener receives."""
+def run_demo(speed: float, duration: float, port: int, tlog: Path, mcap: Path | str, out: TextIO,
+             color: bool = False) -> tuple[StreamResult, DaemonStats]:
+    """Fly the demo scenario live through the daemon to the alert display; both print to `out`."""
     scenario = demo_scenario(duration)
-    out.write(f"simulator -> udp 127.0.0.1:{port}; faults: "
-              + ", ".join(f"{f.sensor} {f.kind.value} {f.magnitude:+g} at {f.onset_s:g} s" for f in scenario.faults)
-              + "\n")
-    stop = threading.Event()
-    bundle = Bundle.load()
-    _warm_up(bundle)
-    pipeline = Pipeline(bundle)
-    listener = threading.Thread(target=_listen, args=(f"udpin:127.0.0.1:{port}", stop, out, pipeline), daemon=True)
-    listener.start()
+    out.write(f"demo: simulator -> daemon udp 127.0.0.1:{port} -> alert display udp 127.0.0.1:{port + 1}; "
+              "faults: " + ", ".join(f"{f.sensor} {f.kind.value} {f.magnitude:+g} at {f.onset_s:g} s"
+                                     for f in scenario.faults) + "\n")
+    stop_display, stop_daemon, ready = threading.Event(), threading.Event(), threading.Event()
+    display = threading.Thread(target=run_alerts, args=(f"udpin:127.0.0.1:{port + 1}", out, stop_display, color),
+                               daemon=True)
+    display.start()
+    cfg = DaemonConfig.defaults(listen=f"udpin:127.0.0.1:{port}", alerts=[f"udpout:127.0.0.1:{port + 1}"],
+                                reply=False, mcap=str(mcap))
+    result: dict[str, DaemonStats] = {}
+
+    def daemon() -> None:
+        result["stats"] = run_daemon(cfg, stop=stop_daemon, out=_Prefixed(out, "daemon event: "),
+                                     on_ready=lambda _link: ready.set())
+
+    worker = threading.Thread(target=daemon, daemon=True)
+    worker.start()
     try:
-        return stream_live(simulate(scenario), f"udpout:127.0.0.1:{port}", speed=speed, tlog_path=tlog)
+        if not ready.wait(READY_TIMEOUT_S):
+            raise RuntimeError("the daemon did not start")
+        flown = stream_live(simulate(scenario), f"udpout:127.0.0.1:{port}", speed=speed, tlog_path=tlog)
+        time.sleep(LINGER_S)
     finally:
-        stop.set()
-        listener.join(timeout=2.0)
+        stop_daemon.set()
+        worker.join(timeout=10.0)
+        stop_display.set()
+        display.join(timeout=5.0)
+    return flown, result.get("stats", DaemonStats())
+
+
+class _Prefixed:
+    """A text sink that prefixes each line (the daemon's JSON events among the display's lines)."""
+
+    def __init__(self, out: TextIO, prefix: str) -> None:
+        self.out, self.prefix = out, prefix
+
+    def write(self, text: str) -> int:
+        return self.out.write("".join(self.prefix + line for line in text.splitlines(keepends=True)))
+
+    def flush(self) -> None:
+        self.out.flush()

@@ -44,10 +44,11 @@ INPUT_RATE_FRACTION = 0.9
 
 @dataclass(frozen=True)
 class Message:
-    """One decoded MAVLink message and when it was received (or logged), s."""
+    """One decoded MAVLink message, when it was received (or logged), s, and (live) from where."""
 
     t_recv: float
     msg: Any
+    origin: tuple | None = None
 
 
 @runtime_checkable
@@ -152,7 +153,10 @@ class TlogSource:
 
 
 class McapSource:
-    """The raw MAVLink packets on channel `topic` of an MCAP file; each iteration reads it afresh."""
+    """The raw MAVLink packets on channel `topic` of an MCAP file; each iteration reads it afresh.
+
+    A file cut short (the daemon killed while logging: no summary, maybe a torn last chunk) gives the
+    messages of its whole chunks and ends there."""
 
     def __init__(self, path: str | Path, topic: str = MCAP_TOPIC) -> None:
         self.path = Path(path)
@@ -160,31 +164,28 @@ class McapSource:
 
     def __iter__(self) -> Iterator[Message]:
         from mcap.exceptions import McapError
-        from mcap.reader import make_reader
+
+        from quadfdi.daemon.mcap_log import read_mcap
 
         mav = _parser()
         try:
-            with open(self.path, "rb") as fh:
-                reader = make_reader(fh)
-                for _schema, _channel, record in reader.iter_messages(topics=[self.topic], log_time_order=False):
-                    t = record.log_time * 1e-9
-                    for msg in mav.parse_buffer(bytes(record.data)) or ():
-                        if msg.get_type() == "BAD_DATA":
-                            continue
-                        msg._timestamp = t
-                        yield Message(t, msg)
+            for _channel, record in read_mcap(self.path, topics=(self.topic,)):
+                t = record.log_time * 1e-9
+                for msg in mav.parse_buffer(bytes(record.data)) or ():
+                    if msg.get_type() == "BAD_DATA":
+                        continue
+                    msg._timestamp = t
+                    yield Message(t, msg)
         except OSError as exc:
             raise DataError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
         except (McapError, EOFError, ValueError, KeyError, IndexError) as exc:
             raise DataError(f"{self.path}: corrupt MCAP file: {exc or type(exc).__name__}") from None
 
     def topics(self) -> list[str]:
-        """The channel topics listed in the file's summary (empty when it has none)."""
-        from mcap.reader import make_reader
+        """The channel topics, from the file's summary or, for a file cut short, a scan of its records."""
+        from quadfdi.daemon.mcap_log import mcap_topics
 
-        with open(self.path, "rb") as fh:
-            summary = make_reader(fh).get_summary()
-        return sorted({c.topic for c in summary.channels.values()}) if summary is not None else []
+        return mcap_topics(self.path)
 
     def __repr__(self) -> str:
         return f"McapSource({str(self.path)!r}, topic={self.topic!r})"

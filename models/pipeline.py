@@ -10,7 +10,7 @@ all (it is reported as "model does not apply", never as a fault).
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -64,16 +64,32 @@ class VehicleState:
         return None
 
 
+#: Called after every tick taken at the model rate with the vehicle's state (residual, proba, ...).
+TickHook = Callable[["VehicleState", Tick], None]
+
+
 class Pipeline:
     """Feed messages; get events. One instance handles any number of vehicles independently."""
 
-    def __init__(self, bundle: Bundle, aligner: Aligner | None = None, rule: DecisionRule | None = None) -> None:
+    def __init__(self, bundle: Bundle, aligner: Aligner | None = None, rule: DecisionRule | None = None,
+                 on_tick: TickHook | None = None) -> None:
         self.bundle = bundle
+        self.on_tick = on_tick
         self.aligner = aligner or Aligner()
         self.rule = rule or bundle.rule
         self.model = ModelArrays.of(bundle.hw)
         self.period = 1.0 / self.model.rate_hz
         self.vehicles: dict[int, VehicleState] = {}
+
+    def warm_up(self) -> None:
+        """Compile the residual and classifier kernels now (seconds on a fresh checkout), on a
+        throwaway hover, so that a live stream's first ticks do not pile up behind the compiler."""
+        residuals = ResidualGenerator(self.model)
+        y, gyro, accel, u = np.array([2.0, 0, 0, 0]), np.zeros(3), np.array([0, 0, -9.81]), np.array([10.0, 0, 0, 0])
+        for k in range(residuals.need + 1):
+            raw = residuals.update(Tick(0, k * self.period, y, gyro, accel, u, k == 0))
+        if raw is not None:
+            self.bundle.mlp.predict_proba_one(self.bundle.scale(raw))
 
     def feed(self, msg: Any) -> list[Event]:
         """One decoded MAVLink message; the events it caused (usually none)."""
@@ -115,7 +131,7 @@ class Pipeline:
         state.previous = tick
         raw = state.residuals.update(tick)
         if raw is None:
-            state.proba = None
+            state.residual = state.proba = None
             events = state.decider.update(tick.t, None)
         else:
             state.residual = raw[:4]
@@ -123,6 +139,8 @@ class Pipeline:
             state.classified += 1
             events = state.decider.update(tick.t, state.proba)
         state.events.extend(events)
+        if self.on_tick is not None:
+            self.on_tick(state, tick)
         return events
 
     def _fill(self, state: VehicleState, before: Tick, after: Tick, missing: int) -> None:

@@ -1,18 +1,15 @@
-"""Offline replay: a recorded flight's messages through the one Pipeline, with a summary.
+"""What a replay (or a live run so far) saw and found, per vehicle, from the one Pipeline's state.
 
-The daemon's live loop drives the same Pipeline; replay only adds a clock-free loop over a file,
-progress on stderr for long files and a summary of what was found (or why the model did not apply).
+The loop itself is the daemon's Monitor (`quadfdi.daemon.monitor.replay`), the same object the
+live daemon drives; this module only summarises.
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, TextIO
+from typing import Any
 
-from .bundle import Bundle
-from .decision import Event, EventKind
+from .decision import EventKind
 from .pipeline import Pipeline
 
 #: Print progress every this many messages (only when a progress stream is given).
@@ -26,6 +23,18 @@ class ReplaySummary:
     messages: int = 0
     wall_s: float = 0.0
     vehicles: dict[int, dict[str, Any]] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, pipeline: Pipeline, messages: int, wall_s: float) -> ReplaySummary:
+        """The summary of a pipeline's vehicles after `messages` messages and `wall_s` s."""
+        summary = cls(messages, wall_s)
+        for sysid, state in pipeline.vehicles.items():
+            span = 0.0 if state.first_t is None else state.last_t - state.first_t
+            summary.vehicles[sysid] = {
+                "flight_s": round(span, 3), "ticks": state.ticks, "classified": state.classified,
+                "not_applicable": state.applicability(pipeline.model.rate_hz),
+                "events": [e.to_dict() for e in state.events]}
+        return summary
 
     def faults_found(self) -> list[tuple[int, str, float]]:
         """(sysid, sensor, t) of every fault_detected event."""
@@ -54,29 +63,3 @@ class ReplaySummary:
             lines.append(f"{sysid:>5}  {v['flight_s']:>9.1f}  {v['ticks']:>7}  {v['classified']:>10}  {status}")
         lines.append(f"{self.messages} messages in {self.wall_s:.2f} s")
         return "\n".join(lines)
-
-
-def replay(bundle: Bundle, source: Iterable[Any], on_event: Callable[[Event], Any] | None = None,
-           progress: TextIO | None = None) -> ReplaySummary:
-    """Feed every message of `source` (items with a .msg, as daemon.sources yields) to a fresh Pipeline."""
-    pipeline = Pipeline(bundle)
-    summary = ReplaySummary()
-    start = time.perf_counter()
-    for item in source:
-        summary.messages += 1
-        for event in pipeline.feed(item.msg):
-            if on_event is not None:
-                on_event(event)
-        if progress is not None and summary.messages % PROGRESS_EVERY == 0:
-            progress.write(f"\rreplay: {summary.messages} messages, {time.perf_counter() - start:.1f} s")
-            progress.flush()
-    if progress is not None and summary.messages >= PROGRESS_EVERY:
-        progress.write("\n")
-    for sysid, state in pipeline.vehicles.items():
-        span = 0.0 if state.first_t is None else state.last_t - state.first_t
-        summary.vehicles[sysid] = {
-            "flight_s": round(span, 3), "ticks": state.ticks, "classified": state.classified,
-            "not_applicable": state.applicability(pipeline.model.rate_hz),
-            "events": [e.to_dict() for e in state.events]}
-    summary.wall_s = time.perf_counter() - start
-    return summary

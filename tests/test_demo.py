@@ -1,4 +1,4 @@
-"""The live demo streams a faulty flight over loopback; the listener's pipeline finds the fault."""
+"""`quadfdi demo`: simulator -> daemon -> alert display on loopback; the display shows the alerts."""
 
 from __future__ import annotations
 
@@ -6,28 +6,40 @@ import io
 import socket
 from pathlib import Path
 
-from pymavlink import mavutil
-
 from quadfdi.daemon.demo import run_demo
+from quadfdi.daemon.sources import McapSource, TlogSource
 
 
-def test_demo_streams_and_detects_the_roll_fault(tmp_path: Path) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+def _two_free_ports() -> int:
+    """A port p such that p and p + 1 are both free on loopback (the demo uses both)."""
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a, socket.socket(socket.AF_INET,
+                                                                                  socket.SOCK_DGRAM) as b:
+            a.bind(("127.0.0.1", 0))
+            port = a.getsockname()[1]
+            if port < 65535:
+                try:
+                    b.bind(("127.0.0.1", port + 1))
+                except OSError:
+                    continue
+                return port
+    raise RuntimeError("no two consecutive free UDP ports")
+
+
+def test_demo_shows_the_roll_alert_and_writes_logs(tmp_path: Path) -> None:
+    port = _two_free_ports()
     out = io.StringIO()
-    result = run_demo(speed=10.0, duration=26.0, port=port, tlog=tmp_path / "demo.tlog", out=out)
+    flown, stats = run_demo(speed=10.0, duration=26.0, port=port, tlog=tmp_path / "demo.tlog",
+                            mcap=tmp_path / "demo.mcap", out=out)
     text = out.getvalue()
-    lines = [line for line in text.splitlines() if line.startswith("t=")]
     assert "roll abrupt +0.1 at 20 s" in text
-    found = [line for line in text.splitlines() if ">>> FDI:" in line]
-    assert len(found) == 1 and "roll sensor fault" in found[0], text
-    assert 20.0 <= float(found[0].split("s")[0][2:]) <= 21.0
-    assert len(lines) >= 20  # about one line per flight second
-    assert result.packets > 6 * 250 and not result.interrupted
-    conn = mavutil.mavlink_connection(str(tmp_path / "demo.tlog"))
-    n = 0
-    while conn.recv_match() is not None:
-        n += 1
-    conn.close()
-    assert n == result.packets
+    shown = [line for line in text.splitlines() if "[FDI]" in line and "sensor fault" in line]
+    assert len(shown) == 1 and "sys 1 comp 191" in shown[0] and "CRITICAL" in shown[0], text
+    assert "FDI: roll sensor fault (p=" in shown[0]
+    assert "active faults: sys 1: roll" in text
+    events = [line for line in text.splitlines() if line.startswith("daemon event: ")]
+    assert len(events) == len(stats.events) == 1 and '"fault":"roll"' in events[0]
+    assert 20.0 <= stats.events[0].t <= 21.0
+    assert not flown.interrupted and stats.messages == flown.packets
+    assert sum(1 for _ in TlogSource(tmp_path / "demo.tlog")) == flown.packets
+    assert sum(1 for _ in McapSource(tmp_path / "demo.mcap")) == stats.messages

@@ -1,0 +1,227 @@
+"""The daemon's options, resolved in one place with one documented precedence:
+
+    command-line flag  >  environment QUADFDI_<OPTION>  >  config file (TOML)  >  default
+
+The config file is `--config FILE`, else /etc/quadfdi/quadfdi.toml when it exists. Its keys are the
+option names below (top level or in a `[daemon]` table). Environment variables are the option
+names upper-cased (QUADFDI_LISTEN, QUADFDI_REPEAT_S, ...); list options take commas there. Every
+value is checked the same way whichever layer it came from, and a bad one is one line naming the
+option, the layer and what is wrong.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+from quadfdi.models.align import AltitudeSource, InputSource
+from quadfdi.sim.errors import QuadfdiError
+
+DEFAULT_CONFIG = Path("/etc/quadfdi/quadfdi.toml")
+ENV_PREFIX = "QUADFDI_"
+
+
+class ConfigError(QuadfdiError, ValueError):
+    """An option value that is unknown, of the wrong type or out of range."""
+
+
+class Origin(StrEnum):
+    """Where an effective option value came from."""
+
+    FLAG = "flag"
+    ENV = "env"
+    FILE = "file"
+    DEFAULT = "default"
+
+
+@dataclass(frozen=True)
+class Option:
+    """One option: its default, how a text or TOML value becomes the typed value, and help."""
+
+    name: str
+    default: Any
+    convert: Callable[[Any], Any]
+    help: str
+
+
+def _text(v: Any) -> str:
+    if not isinstance(v, str) or not v:
+        raise ValueError("must be a non-empty string")
+    return v
+
+
+def _path(v: Any) -> Path | None:
+    if v is None or v == "":
+        return None
+    if not isinstance(v, str | Path):
+        raise ValueError("must be a path")
+    return Path(v)
+
+
+def _path_text(v: Any) -> str | None:
+    """A path kept as typed: a trailing `/` means "a directory" to the MCAP log."""
+    if v is None or v == "":
+        return None
+    if not isinstance(v, str | Path):
+        raise ValueError("must be a path")
+    return str(v)
+
+
+def _texts(v: Any) -> tuple[str, ...]:
+    if isinstance(v, str):
+        v = [p.strip() for p in v.split(",") if p.strip()]
+    if not isinstance(v, list | tuple) or not all(isinstance(p, str) and p for p in v):
+        raise ValueError("must be a list of strings")
+    return tuple(v)
+
+
+def _number(lo: float, hi: float) -> Callable[[Any], float]:
+    def convert(v: Any) -> float:
+        if isinstance(v, str):
+            v = float(v)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not lo <= v <= hi:
+            raise ValueError(f"must be a number in {lo:g}..{hi:g}")
+        return float(v)
+    return convert
+
+
+def _flag(v: Any) -> bool:
+    if isinstance(v, str) and v.lower() in ("1", "true", "yes", "on", "0", "false", "no", "off"):
+        return v.lower() in ("1", "true", "yes", "on")
+    if not isinstance(v, bool):
+        raise ValueError("must be true or false")
+    return v
+
+
+def _choice(enum: type[StrEnum]) -> Callable[[Any], StrEnum]:
+    def convert(v: Any) -> StrEnum:
+        try:
+            return enum(v)
+        except ValueError:
+            raise ValueError(f"must be one of {', '.join(e.value for e in enum)}") from None
+    return convert
+
+
+OPTIONS: tuple[Option, ...] = (
+    Option("listen", "udpin:0.0.0.0:14550", _text,
+           "Where telemetry arrives: udpin:HOST:PORT (0.0.0.0:14550 is the MAVLink convention: every "
+           "interface; use 127.0.0.1 to accept only this machine) or udpout:HOST:PORT."),
+    Option("alerts", (), _texts, "Extra ground stations for alerts, udpout:HOST:PORT each."),
+    Option("reply", True, _flag, "Also send alerts back to where each vehicle's telemetry came from."),
+    Option("mcap", None, _path_text, "MCAP log: a file, or a directory for one timestamped file per run."),
+    Option("model", None, _path, "Model directory (none: the committed default model)."),
+    Option("events", None, _path, "Write events as JSON lines to this file instead of stdout."),
+    Option("repeat_s", 30.0, _number(1.0, 86400.0), "Repeat an active fault's alert every this many s."),
+    Option("residual_hz", 2.0, _number(0.0, 50.0), "NAMED_VALUE_FLOAT residual rate, Hz (0 = off)."),
+    Option("altitude", AltitudeSource.ALTITUDE, _choice(AltitudeSource), "Which message gives the altitude."),
+    Option("inputs", InputSource.ACTUATOR_CONTROL_TARGET, _choice(InputSource),
+           "Which message gives the control inputs (servo_output_raw: through the quad-X mixer inversion)."),
+    Option("gap_s", 1.0, _number(0.05, 3600.0), "A telemetry gap longer than this resets the model state."),
+    Option("stale_s", 1.0, _number(0.05, 3600.0), "Altitude, inputs or IMU older than this count as missing."),
+)
+BY_NAME = {o.name: o for o in OPTIONS}
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    """The effective options of one daemon run."""
+
+    listen: str
+    alerts: tuple[str, ...]
+    reply: bool
+    mcap: str | None
+    model: Path | None
+    events: Path | None
+    repeat_s: float
+    residual_hz: float
+    altitude: AltitudeSource
+    inputs: InputSource
+    gap_s: float
+    stale_s: float
+
+    @classmethod
+    def defaults(cls, **changes: Any) -> DaemonConfig:
+        """Every option at its default except `changes` (checked like any other layer)."""
+        unknown = set(changes) - set(BY_NAME)
+        if unknown:
+            raise ConfigError(f"unknown option(s): {', '.join(sorted(unknown))}")
+        return cls(**{o.name: o.convert(changes[o.name]) if o.name in changes else o.default for o in OPTIONS})
+
+
+
+def read_file(path: Path) -> dict[str, Any]:
+    """The option table of a TOML config file (top level or `[daemon]`)."""
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"config {path}: cannot read: {exc.strerror or exc}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"config {path}: not valid TOML: {exc}") from None
+    table = data.get("daemon", data)
+    if not isinstance(table, dict):
+        raise ConfigError(f"config {path}: [daemon] must be a table")
+    return {k: v for k, v in table.items() if k != "daemon"}
+
+
+def check_file(path: Path) -> list[str]:
+    """Every problem of a config file, one line each (empty: the file is valid)."""
+    try:
+        table = read_file(path)
+    except ConfigError as exc:
+        return [str(exc)]
+    problems = []
+    for key, value in table.items():
+        option = BY_NAME.get(key)
+        if option is None:
+            problems.append(f"config {path}: unknown option {key!r}")
+            continue
+        try:
+            option.convert(value)
+        except (ValueError, TypeError) as exc:
+            problems.append(f"config {path}: {key} = {value!r}: {exc}")
+    return problems
+
+
+def resolve(flags: Mapping[str, Any], config: Path | None = None, env: Mapping[str, str] | None = None
+            ) -> tuple[DaemonConfig, dict[str, Origin]]:
+    """The effective configuration and where each value came from. `flags` holds the options given
+    on the command line (None or absent: not given)."""
+    env = os.environ if env is None else env
+    path = config if config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.is_file() else None)
+    table = {}
+    if path is not None:
+        problems = check_file(path)
+        if problems:
+            raise ConfigError(problems[0] + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
+        table = read_file(path)
+    values, origins = {}, {}
+    for option in OPTIONS:
+        layers = ((Origin.FLAG, flags.get(option.name)), (Origin.ENV, env.get(ENV_PREFIX + option.name.upper())),
+                  (Origin.FILE, table.get(option.name)))
+        origin, raw = next(((o, v) for o, v in layers if v is not None and v != ()), (Origin.DEFAULT, option.default))
+        try:
+            values[option.name] = option.convert(raw) if origin is not Origin.DEFAULT else raw
+        except (ValueError, TypeError) as exc:
+            where = {Origin.FLAG: f"--{option.name.replace('_', '-')}", Origin.ENV: ENV_PREFIX + option.name.upper(),
+                     Origin.FILE: f"config {path}"}[origin]
+            raise ConfigError(f"{where}: {option.name} = {raw!r}: {exc}") from None
+        origins[option.name] = origin
+    return DaemonConfig(**values), origins
+
+
+def show(cfg: DaemonConfig, origins: Mapping[str, Origin]) -> str:
+    """The effective configuration as TOML-like lines, each with where it came from."""
+    lines = []
+    for option in OPTIONS:
+        value = getattr(cfg, option.name)
+        text = ("[" + ", ".join(f'"{v}"' for v in value) + "]" if isinstance(value, tuple)
+                else "true" if value is True else "false" if value is False
+                else '""' if value is None else str(value) if isinstance(value, float) else f'"{value}"')
+        lines.append(f"{option.name} = {text}".ljust(50) + f"  # {origins[option.name]}")
+    return "\n".join(lines)

@@ -1,0 +1,503 @@
+"""The daemon's MCAP log: every MAVLink message (raw and as JSON) and the FDI results, readable after a crash.
+
+Channels (JSON ones carry a JSON Schema, so Foxglove can plot any field):
+
+- `/mavlink/raw`: each packet's bytes exactly as received (message encoding "mavlink", no schema), for
+  byte-exact replay (`McapSource` reads it back).
+- `/mavlink/<MSGNAME>`: each message as JSON with its fields plus `sysid` and `compid`; one schema and
+  channel per message type, registered on first sight. Messages of unknown type are logged raw only.
+- `/fdi/residuals`, `/fdi/classification`, `/fdi/state`: the pipeline's results per tick (JSON).
+- `/fdi/alerts`: what was announced, as Foxglove's well-known `foxglove.Log`.
+
+Log time is the receive time (wall clock), publish time the vehicle's clock (s since boot) where known.
+JSON holds only valid JSON: a non-finite float is written as null. Each schema gives one type per field
+(Foxglove's schema parser takes no type unions), so a null stands for "no value" in a number or string.
+
+Chunks are zstd-compressed and closed when they reach `chunk_size` or, at the next write, once `flush_s`
+has passed since the last one closed; every closed chunk goes to the file at once. A SIGKILL so loses
+only the open chunk (at most ~`flush_s` of data), and `read_mcap` reads such a file up to its last whole
+record. A disk error stops the log (recorded in `McapLog.error`), never the caller.
+"""
+
+from __future__ import annotations
+
+import io
+import itertools
+import json
+import math
+import os
+import struct
+import time
+from collections.abc import Callable, Collection, Iterator, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from enum import IntEnum
+from pathlib import Path
+from typing import Any, BinaryIO, Literal
+
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import breakup_chunk
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+
+from quadfdi.models.classifier import CLASSES
+from quadfdi.sim.plant import OUTPUTS
+
+RAW_TOPIC = "/mavlink/raw"
+MAVLINK_PREFIX = "/mavlink/"
+RESIDUALS_TOPIC = "/fdi/residuals"
+CLASSIFICATION_TOPIC = "/fdi/classification"
+STATE_TOPIC = "/fdi/state"
+ALERTS_TOPIC = "/fdi/alerts"
+#: Not in MCAP's registry of message encodings; the data are whole MAVLink 1 or 2 packets.
+RAW_ENCODING = "mavlink"
+DEFAULT_CHUNK_SIZE = 256 * 1024
+MAGIC = b"\x89MCAP0\r\n"
+Compression = Literal["zstd", "lz4", "none"]
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+#: mcap's own size trigger finishes a chunk without flushing the file, so the logger closes chunks itself.
+_NO_SIZE_TRIGGER = 1 << 62
+#: Bytes of a Message record besides its data: opcode, length, channel id, sequence, log and publish time.
+_MESSAGE_OVERHEAD = 1 + 8 + 2 + 4 + 8 + 8
+_RECORD_HEAD = struct.Struct("<BQ")
+_FOOTER_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, summary CRC
+_NAME_FORMAT = "quadfdi-%Y%m%d-%H%M%S"
+
+
+class LogLevel(IntEnum):
+    """foxglove.LogLevel."""
+
+    UNKNOWN = 0
+    DEBUG = 1
+    INFO = 2
+    WARNING = 3
+    ERROR = 4
+    FATAL = 5
+
+
+def log_level(severity: int) -> LogLevel:
+    """The foxglove level of a MAVLink MAV_SEVERITY (0 EMERGENCY ... 7 DEBUG); Foxglove has no level above
+    FATAL, so EMERGENCY, ALERT and CRITICAL all become FATAL, and NOTICE becomes INFO."""
+    if 0 <= severity <= 2:
+        return LogLevel.FATAL
+    return {3: LogLevel.ERROR, 4: LogLevel.WARNING, 5: LogLevel.INFO, 6: LogLevel.INFO,
+            7: LogLevel.DEBUG}.get(severity, LogLevel.UNKNOWN)
+
+
+def _number(description: str) -> dict[str, Any]:
+    return {"type": "number", "description": description}
+
+
+_T = _number("vehicle flight time (s since boot)")
+_SYSID = {"type": "integer", "description": "MAVLink system id of the vehicle"}
+
+RESIDUALS_SCHEMA: dict[str, Any] = {
+    "title": "quadfdi.Residuals",
+    "description": "Shortest-horizon model residuals of one tick (null where not finite)",
+    "type": "object",
+    "properties": {"t": _T, "sysid": _SYSID, **{o: _number(f"{o} residual") for o in OUTPUTS}},
+}
+CLASSIFICATION_SCHEMA: dict[str, Any] = {
+    "title": "quadfdi.Classification",
+    "description": "Classifier probability of each fault class at one tick (null where not finite)",
+    "type": "object",
+    "properties": {"t": _T, "sysid": _SYSID, **{c: _number(f"probability of class {c}") for c in CLASSES}},
+}
+STATE_SCHEMA: dict[str, Any] = {
+    "title": "quadfdi.State",
+    "description": "A vehicle's detection state",
+    "type": "object",
+    "properties": {
+        "t": _T,
+        "sysid": _SYSID,
+        "active": {"type": "array", "items": {"type": "string"}, "description": "faults active now"},
+        "ticks": {"type": "integer", "description": "ticks taken at the model rate"},
+        "reason": {"type": "string", "description": "why the model does not apply; null while it does"},
+    },
+}
+#: The fields of Foxglove's foxglove.Log JSON Schema that the log fills.
+FOXGLOVE_LOG_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.Log",
+    "description": "A log message",
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object",
+            "title": "time",
+            "properties": {"sec": {"type": "integer", "minimum": 0},
+                           "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
+            "description": "Timestamp of log message",
+        },
+        "level": {
+            "title": "foxglove.LogLevel",
+            "description": "Log level",
+            "oneOf": [{"title": level.name, "const": level.value} for level in LogLevel],
+        },
+        "message": {"type": "string", "description": "Log message"},
+        "name": {"type": "string", "description": "Process or node name"},
+        "file": {"type": "string", "description": "Filename"},
+        "line": {"type": "integer", "minimum": 0, "description": "Line number in the file"},
+    },
+    "required": ["timestamp", "level", "message", "name", "file", "line"],
+}
+
+
+def _field_schema(ctype: str, length: int, unit: str) -> dict[str, Any]:
+    """JSON Schema of one MAVLink field: char arrays are strings, other arrays lists of numbers."""
+    if ctype == "char":
+        return {"type": "string", **({"maxLength": length} if length else {})}
+    item: dict[str, Any] = {"type": "number" if ctype in ("float", "double") else "integer"}
+    if unit:
+        item["description"] = unit
+    if not length:
+        return item
+    return {"type": "array", "items": item, "minItems": length, "maxItems": length}
+
+
+def mavlink_schema(msg: Any) -> dict[str, Any]:
+    """JSON Schema of a pymavlink message type, from its class metadata (field types in `fieldnames`
+    order, array lengths in wire order `ordered_fieldnames`), with the sender's `sysid` and `compid`."""
+    lengths = dict(zip(msg.ordered_fieldnames, msg.array_lengths, strict=True))
+    units = getattr(msg, "fieldunits_by_name", {})
+    props: dict[str, Any] = {"sysid": {"type": "integer", "description": "MAVLink source system"},
+                             "compid": {"type": "integer", "description": "MAVLink source component"}}
+    for name, ctype in zip(msg.fieldnames, msg.fieldtypes, strict=True):
+        props[name] = _field_schema(ctype, lengths.get(name, 0), units.get(name, ""))
+    return {"title": f"mavlink.{msg.get_type()}", "type": "object", "properties": props, "required": list(props)}
+
+
+def _json_value(value: Any) -> Any:
+    """A field value as JSON can hold it: non-finite floats null, bytes decoded, tuples as lists."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, bytes | bytearray):
+        return value.decode("utf-8", errors="replace")
+    if isinstance(value, list | tuple):
+        return [_json_value(v) for v in value]
+    return value
+
+
+def _finite(x: float) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def mavlink_json(msg: Any) -> dict[str, Any]:
+    """A pymavlink message as the JSON object its schema describes."""
+    out: dict[str, Any] = {"sysid": msg.get_srcSystem(), "compid": msg.get_srcComponent()}
+    for name in msg.fieldnames:
+        out[name] = _json_value(getattr(msg, name))
+    return out
+
+
+def _dumps(obj: dict[str, Any]) -> bytes:
+    return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
+
+
+def _ns(t: float | None, default: int = 0) -> int:
+    """Seconds as MCAP's unsigned nanoseconds; `default` for a missing, non-finite or negative time."""
+    if t is None or not math.isfinite(t) or t < 0:
+        return default
+    return round(t * 1e9)
+
+
+def _as_directory(path: str | Path) -> Path | None:
+    """The folder `--mcap PATH` names (an existing one, or any path written with a trailing '/'), else None."""
+    text = os.fspath(path)
+    return Path(text) if text.endswith("/") or Path(text).is_dir() else None
+
+
+def _names(directory: Path, now: datetime | None) -> Iterator[Path]:
+    stem = (now or datetime.now()).strftime(_NAME_FORMAT)
+    yield directory / f"{stem}.mcap"
+    for i in itertools.count(2):
+        yield directory / f"{stem}-{i}.mcap"
+
+
+def resolve_mcap_path(path: str | Path, now: datetime | None = None) -> Path:
+    """The file `--mcap PATH` logs to: PATH itself, or in a folder (see `_as_directory`; pass the string as
+    typed, since Path drops a trailing '/') a new `quadfdi-YYYYmmdd-HHMMSS.mcap` in local time, with a
+    `-2`, `-3`... suffix when that name is taken."""
+    directory = _as_directory(path)
+    if directory is None:
+        return Path(path)
+    return next(p for p in _names(directory, now) if not p.exists())
+
+
+def _open_log(path: str | Path) -> tuple[Path, BinaryIO]:
+    """Create the log file for `--mcap PATH` (and any missing folders above it); in a folder, claim a fresh
+    name atomically (O_EXCL), so two runs starting in the same second get different files."""
+    directory = _as_directory(path)
+    if directory is None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        return Path(path), open(path, "wb")
+    directory.mkdir(parents=True, exist_ok=True)
+    candidates = _names(directory, None)
+    while True:
+        candidate = next(candidates)
+        try:
+            return candidate, open(candidate, "xb")
+        except FileExistsError:
+            pass
+
+
+@dataclass(frozen=True)
+class _Topic:
+    """What a channel is registered with: topic, schema name and JSON Schema (None for raw packets)."""
+
+    topic: str
+    schema_name: str = ""
+    schema: dict[str, Any] | None = None
+
+
+_RAW = _Topic(RAW_TOPIC)
+_RESIDUALS = _Topic(RESIDUALS_TOPIC, "quadfdi.Residuals", RESIDUALS_SCHEMA)
+_CLASSIFICATION = _Topic(CLASSIFICATION_TOPIC, "quadfdi.Classification", CLASSIFICATION_SCHEMA)
+_STATE = _Topic(STATE_TOPIC, "quadfdi.State", STATE_SCHEMA)
+_ALERTS = _Topic(ALERTS_TOPIC, "foxglove.Log", FOXGLOVE_LOG_SCHEMA)
+
+
+class McapLog:
+    """Writes one MCAP file; every method returns quietly once a disk error has stopped the log.
+
+    `path` is a file or a folder (see `resolve_mcap_path`). `on_error` is called once, with a one-line
+    reason, when opening or writing fails; the reason stays in `error`. `clock` (monotonic s) times the
+    chunk flushes."""
+
+    def __init__(self, path: str | Path, *, chunk_size: int = DEFAULT_CHUNK_SIZE, flush_s: float = 1.0,
+                 compression: Compression = "zstd", on_error: Callable[[str], Any] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if chunk_size <= 0 or not flush_s > 0 or compression not in _COMPRESSION:
+            raise ValueError(f"need chunk_size > 0, flush_s > 0 and compression one of {list(_COMPRESSION)}; "
+                             f"got {chunk_size}, {flush_s}, {compression!r}")
+        self.path = Path(path)
+        self.chunk_size = chunk_size
+        self.flush_s = flush_s
+        self.error: str | None = None
+        #: Messages handed to the writer, and those of them in closed chunks (on disk, safe from a crash).
+        self.messages_written = 0
+        self.messages_flushed = 0
+        self._on_error = on_error
+        self._clock = clock
+        self._fh: BinaryIO | None = None
+        self._writer: Writer | None = None
+        self._channels: dict[str, int] = {}
+        self._mavlink_topics: dict[str, _Topic] = {}
+        self._pending = 0  # bytes of the open chunk's messages
+        self._last_chunk = clock()
+        try:
+            self.path, self._fh = _open_log(path)
+            self._writer = Writer(self._fh, chunk_size=_NO_SIZE_TRIGGER, compression=_COMPRESSION[compression])
+            self._writer.start(profile="", library="quadfdi")
+            self._fh.flush()  # the header on disk: even a file killed at once is recognisably MCAP
+        except OSError as exc:
+            self._fail(exc)
+
+    def __enter__(self) -> McapLog:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def mavlink(self, t_recv: float, msg: Any, t_vehicle: float | None = None) -> None:
+        """One received message: its packet on /mavlink/raw and its fields on /mavlink/<MSGNAME>; `t_vehicle`
+        is the sender's clock (s since boot) where the message carries one, else the receive time is used."""
+        name = msg.get_type()
+        if self._writer is None or name == "BAD_DATA":
+            return
+        t_pub = t_recv if t_vehicle is None else t_vehicle
+        raw = (_RAW, bytes(msg.get_msgbuf()))
+        if not msg.fieldnames:  # UNKNOWN_<id>, a type missing from the dialect: raw only
+            self._write(t_recv, t_pub, raw)
+            return
+        spec = self._mavlink_topics.get(name)
+        if spec is None:
+            spec = self._mavlink_topics[name] = _Topic(MAVLINK_PREFIX + name, f"mavlink.{name}", mavlink_schema(msg))
+        self._write(t_recv, t_pub, raw, (spec, _dumps(mavlink_json(msg))))
+
+    def residuals(self, t_recv: float, t: float, sysid: int, r: Sequence[float]) -> None:
+        """One tick's residuals, in the order of `quadfdi.sim.plant.OUTPUTS` (z, roll, pitch, yaw)."""
+        body = {"t": _finite(t), "sysid": sysid, **{o: _finite(v) for o, v in zip(OUTPUTS, r, strict=True)}}
+        self._write(t_recv, t, (_RESIDUALS, _dumps(body)))
+
+    def classification(self, t_recv: float, t: float, sysid: int, proba: Sequence[float]) -> None:
+        """One tick's class probabilities, in the order of `quadfdi.models.classifier.CLASSES`."""
+        body = {"t": _finite(t), "sysid": sysid, **{c: _finite(p) for c, p in zip(CLASSES, proba, strict=True)}}
+        self._write(t_recv, t, (_CLASSIFICATION, _dumps(body)))
+
+    def state(self, t_recv: float, t: float, sysid: int, active: Sequence[str], ticks: int,
+              reason: str | None) -> None:
+        """A vehicle's detection state: the active faults, ticks so far, why the model does not apply (or None)."""
+        body = {"t": _finite(t), "sysid": sysid, "active": list(active), "ticks": int(ticks), "reason": reason}
+        self._write(t_recv, t, (_STATE, _dumps(body)))
+
+    def alert(self, t_recv: float, t: float, severity: int, text: str, sysid: int) -> None:
+        """An announced alert as a foxglove.Log (MAV_SEVERITY mapped by `log_level`), stamped with `t_recv`."""
+        sec, nsec = divmod(_ns(t_recv), 1_000_000_000)
+        body = {"timestamp": {"sec": sec, "nsec": nsec}, "level": int(log_level(severity)), "message": text,
+                "name": f"quadfdi sysid {sysid}", "file": "", "line": 0}
+        self._write(t_recv, t, (_ALERTS, _dumps(body)))
+
+    def flush_if_due(self) -> None:
+        """Close the open chunk if `flush_s` has passed since the last one closed (for an idle timer, so a
+        quiet link also loses at most ~flush_s on a crash)."""
+        if self._writer is not None and self._pending and self._clock() - self._last_chunk >= self.flush_s:
+            self._close_chunk()
+
+    def close(self) -> None:
+        """Write the open chunk, the summary and the footer, and close the file (once; later calls do nothing)."""
+        if self._fh is None:
+            return
+        try:
+            if self._writer is not None:
+                self._writer.finish()
+                self.messages_flushed = self.messages_written
+            self._fh.close()
+        except OSError as exc:
+            self._fail(exc)
+        self._writer = self._fh = None
+
+    def _write(self, t_recv: float, t_pub: float | None, *items: tuple[_Topic, bytes]) -> None:
+        """Add the messages of one call (kept in one chunk), then close the chunk if it is full or due."""
+        if self._writer is None:
+            return
+        log_time = _ns(t_recv)
+        publish_time = _ns(t_pub, log_time)
+        try:
+            for spec, data in items:
+                channel = self._channels.get(spec.topic)
+                if channel is None:
+                    channel = self._register(spec)
+                self._writer.add_message(channel, log_time=log_time, data=data, publish_time=publish_time)
+                self.messages_written += 1
+                self._pending += _MESSAGE_OVERHEAD + len(data)
+            if self._pending >= self.chunk_size or self._clock() - self._last_chunk >= self.flush_s:
+                self._close_chunk()
+        except OSError as exc:
+            self._fail(exc)
+
+    def _register(self, spec: _Topic) -> int:
+        assert self._writer is not None
+        if spec.schema is None:
+            channel = self._writer.register_channel(spec.topic, RAW_ENCODING, schema_id=0)
+        else:
+            data = _dumps(spec.schema)
+            schema = self._writer.register_schema(spec.schema_name, SchemaEncoding.JSONSchema, data)
+            channel = self._writer.register_channel(spec.topic, MessageEncoding.JSON, schema_id=schema)
+            self._pending += len(data)  # the bulk of the schema record, which goes into the open chunk
+        self._channels[spec.topic] = channel
+        return channel
+
+    def _close_chunk(self) -> None:
+        """Compress the open chunk and push it, with its message indexes, through to the file (raises OSError).
+        Writer.flush is mcap's public way to finish a chunk early (it is in mcap 1.6)."""
+        assert self._writer is not None
+        self._writer.flush()
+        self._pending = 0
+        self._last_chunk = self._clock()
+        self.messages_flushed = self.messages_written
+
+    def _fail(self, exc: OSError) -> None:
+        """Stop logging after a disk error: note it, report it once, let go of the file."""
+        self._writer = None
+        if self._fh is not None:
+            try:
+                self._fh.close()
+            except OSError:
+                pass  # the error that stops the log is already being reported
+            self._fh = None
+        if self.error is None:
+            where = f" ({exc.filename})" if exc.filename is not None and Path(exc.filename) != self.path else ""
+            self.error = f"MCAP log {self.path}: {exc.strerror or exc}{where}; logging stopped"
+            if self._on_error is not None:
+                self._on_error(self.error)
+
+    def __repr__(self) -> str:
+        state = self.error or ("open" if self._writer is not None else "closed")
+        return f"McapLog({str(self.path)!r}, {self.messages_written} messages, {state})"
+
+
+# --- reading, also a file cut short by a crash (no summary, no footer, maybe a torn last record) ---
+
+
+def _whole_records(fh: BinaryIO) -> Iterator[tuple[int, int, bytes]]:
+    """(offset, opcode, body) of each record from the current position on, up to the first one cut short."""
+    size = os.fstat(fh.fileno()).st_size
+    pos = fh.tell()
+    while pos + _RECORD_HEAD.size <= size:
+        opcode, length = _RECORD_HEAD.unpack(fh.read(_RECORD_HEAD.size))
+        if length > size - pos - _RECORD_HEAD.size:
+            return
+        yield pos, opcode, fh.read(length)
+        pos += _RECORD_HEAD.size + length
+
+
+def _parse(opcode: int, body: bytes) -> list[Channel | McapMessage]:
+    """The channels and messages in one whole data-section record (a chunk holds many)."""
+    stream = ReadDataStream(io.BytesIO(body))
+    if opcode == Opcode.CHUNK:
+        records = breakup_chunk(Chunk.read(stream), validate_crc=True)
+        return [r for r in records if isinstance(r, Channel | McapMessage)]
+    if opcode == Opcode.CHANNEL:
+        return [Channel.read(stream)]
+    if opcode == Opcode.MESSAGE:
+        return [McapMessage.read(stream, len(body))]
+    return []
+
+
+def _records(path: Path) -> Iterator[Channel | McapMessage]:
+    """Channels and messages of the data section in file order; McapError for a file that does not start
+    as MCAP, or a whole record that does not decode."""
+    with open(path, "rb") as fh:
+        if fh.read(len(MAGIC)) != MAGIC:
+            raise McapError("no MCAP magic at the start")
+        records = _whole_records(fh)
+        first = next(records, None)
+        if first is None or first[1] != Opcode.HEADER:
+            raise McapError("no header record after the magic")
+        for offset, opcode, body in records:
+            if opcode in (Opcode.DATA_END, Opcode.FOOTER):
+                return
+            try:
+                parsed = _parse(opcode, body)
+            except Exception as exc:  # bytes that are not what the record says: struct, zstd, lz4, UTF-8, CRC
+                raise McapError(f"damaged record at byte {offset}: {exc or type(exc).__name__}") from None
+            yield from parsed
+
+
+def read_mcap(path: str | Path, topics: Collection[str] | None = None) -> Iterator[tuple[Channel, McapMessage]]:
+    """(channel, message) for every message on `topics` (all by default) in file order, of a whole file
+    or one cut short by a crash: reading stops quietly after the last whole record. Raises McapError
+    (without the path) for a file that is not MCAP or is damaged before its end, OSError when unreadable."""
+    channels: dict[int, Channel] = {}
+    for record in _records(Path(path)):
+        if isinstance(record, Channel):
+            channels[record.id] = record
+            continue
+        channel = channels.get(record.channel_id)
+        if channel is None:
+            raise McapError(f"message on channel {record.channel_id}, which was never defined")
+        if topics is None or channel.topic in topics:
+            yield channel, record
+
+
+def mcap_topics(path: str | Path) -> list[str]:
+    """The sorted channel topics of an MCAP file: from its summary, or (a file cut short, or written
+    without one) from a scan of its whole records. Raises as `read_mcap`."""
+    path = Path(path)
+    with open(path, "rb") as fh:
+        size = fh.seek(0, io.SEEK_END)
+        if size >= 2 * len(MAGIC) + _FOOTER_SIZE:
+            fh.seek(-(_FOOTER_SIZE + len(MAGIC)), io.SEEK_END)
+            tail = fh.read()
+            if tail[0] == Opcode.FOOTER and tail.endswith(MAGIC):
+                fh.seek(0)
+                summary = make_reader(fh).get_summary()
+                if summary is not None:
+                    return sorted({c.topic for c in summary.channels.values()})
+    return sorted({r.topic for r in _records(path) if isinstance(r, Channel)})

@@ -1,0 +1,146 @@
+"""The one loop body that live and replay share: a message in; MCAP, pipeline, alerts and events out.
+
+    Source -> Monitor.handle -> McapLog (every message, raw and as JSON)
+                             -> Pipeline (per vehicle) -> events -> Alerter (STATUSTEXT) + event lines
+                                                       -> per tick: /fdi/residuals, /fdi/classification,
+                                                          NAMED_VALUE_FLOAT residuals, /fdi/state at 1 Hz
+
+`quadfdi daemon` calls `handle` for what a UDP link receives (and `housekeeping` between packets);
+`quadfdi replay` calls it for every message of a file, with no alerter. Same object, same order of
+work, so a replay of the daemon's MCAP gives the live run's events exactly.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from typing import Any, TextIO
+
+from quadfdi.models.align import Aligner
+from quadfdi.models.bundle import Bundle
+from quadfdi.models.decision import Event
+from quadfdi.models.pipeline import Pipeline, VehicleState
+from quadfdi.models.replay import PROGRESS_EVERY, ReplaySummary
+from quadfdi.models.tick import Tick
+
+from .alerter import Alert, Alerter, alert_text
+from .mcap_log import McapLog
+from .sources import Message
+
+#: /fdi/state is written once per this many seconds of vehicle time per vehicle (and on events).
+STATE_PERIOD_S = 1.0
+
+
+def vehicle_time(msg: Any) -> float | None:
+    """The sender's clock (s since boot) where the message carries one."""
+    ms = getattr(msg, "time_boot_ms", None)
+    if isinstance(ms, int):
+        return ms * 1e-3
+    us = getattr(msg, "time_usec", None)
+    return us * 1e-6 if isinstance(us, int) and us < 10**12 else None  # boot time, not Unix time
+
+
+class Monitor:
+    """Drives one Pipeline and fans its results out to the MCAP log, the alerter and an event sink."""
+
+    def __init__(self, bundle: Bundle, *, log: McapLog | None = None, alerter: Alerter | None = None,
+                 on_event: Callable[[Event], Any] | None = None, aligner: Aligner | None = None) -> None:
+        self.pipeline = Pipeline(bundle, aligner, on_tick=self._on_tick)
+        self.log = log
+        self.alerter = alerter
+        self.on_event = on_event
+        self.messages = 0
+        self._t_recv = 0.0
+        self._now = 0.0
+        self._state_t: dict[int, float] = {}
+
+    def handle(self, item: Message, now: float | None = None) -> list[Event]:
+        """One received message; `now` (monotonic s) times the alerter, default the receive time."""
+        self.messages += 1
+        self._t_recv = item.t_recv
+        self._now = item.t_recv if now is None else now
+        if self.log is not None:
+            self.log.mavlink(item.t_recv, item.msg, vehicle_time(item.msg))
+        events = self.pipeline.feed(item.msg)
+        for event in events:
+            self._announce(event)
+        return events
+
+    def housekeeping(self, now: float) -> None:
+        """Between messages: our HEARTBEATs, the repeats of active faults, a due MCAP chunk flush."""
+        if self.log is not None:
+            self.log.flush_if_due()
+        if self.alerter is None:
+            return
+        for alert in self.alerter.housekeeping(now):
+            self._log_alert(alert, self._vehicle_t(alert.sysid))
+
+    def _vehicle_t(self, sysid: int) -> float:
+        state = self.pipeline.vehicles.get(sysid)
+        return self._t_recv if state is None or state.last_t is None else state.last_t
+
+    def _announce(self, event: Event) -> None:
+        if self.on_event is not None:
+            self.on_event(event)
+        if self.alerter is not None:
+            self._log_alert(self.alerter.event(event, self._now), event.t)
+        elif self.log is not None:  # replay: the log still shows what would have been said
+            severity, text = alert_text(event)
+            self.log.alert(self._t_recv, event.t, int(severity), text, event.sysid)
+        state = self.pipeline.vehicles.get(event.sysid)
+        if state is not None:
+            self._write_state(state, event.t)
+
+    def _log_alert(self, alert: Alert, t: float) -> None:
+        if self.log is not None:
+            self.log.alert(self._t_recv, t, int(alert.severity), alert.text, alert.sysid)
+
+    def _on_tick(self, state: VehicleState, tick: Tick) -> None:
+        if self.alerter is not None:
+            self.alerter.seen(tick.sysid, self._now)
+            if state.residual is not None:
+                self.alerter.residuals(tick.sysid, tick.t, state.residual, self._now)
+        if self.log is None:
+            return
+        if state.residual is not None:
+            self.log.residuals(self._t_recv, tick.t, tick.sysid, state.residual)
+        if state.proba is not None:
+            self.log.classification(self._t_recv, tick.t, tick.sysid, state.proba)
+        last = self._state_t.get(tick.sysid, -float("inf"))
+        if not 0.0 <= tick.t - last < STATE_PERIOD_S:  # due, or the vehicle's clock went back
+            self._write_state(state, tick.t)
+
+    def _write_state(self, state: VehicleState, t: float) -> None:
+        if self.log is None:
+            return
+        sysid = state.decider.sysid
+        self._state_t[sysid] = t
+        self.log.state(self._t_recv, t, sysid, sorted(state.decider.active), state.ticks,
+                       state.applicability(self.pipeline.model.rate_hz))
+
+    def summary(self, wall_s: float) -> ReplaySummary:
+        """What was seen and found so far, per vehicle."""
+        return ReplaySummary.of(self.pipeline, self.messages, wall_s)
+
+    def close(self) -> None:
+        """Finish the MCAP log (if any)."""
+        if self.log is not None:
+            self.log.close()
+
+
+def replay(bundle: Bundle, source: Iterable[Message], *, on_event: Callable[[Event], Any] | None = None,
+           log: McapLog | None = None, progress: TextIO | None = None) -> ReplaySummary:
+    """Every message of a recorded flight through a fresh Monitor, as fast as the CPU goes."""
+    monitor = Monitor(bundle, log=log, on_event=on_event)
+    start = time.perf_counter()
+    try:
+        for item in source:
+            monitor.handle(item)
+            if progress is not None and monitor.messages % PROGRESS_EVERY == 0:
+                progress.write(f"\rreplay: {monitor.messages} messages, {time.perf_counter() - start:.1f} s")
+                progress.flush()
+    finally:
+        monitor.close()
+    if progress is not None and monitor.messages >= PROGRESS_EVERY:
+        progress.write("\n")
+    return monitor.summary(time.perf_counter() - start)

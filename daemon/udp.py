@@ -1,0 +1,194 @@
+"""The live link: MAVLink over UDP, as a Source of timestamped messages that can also send back.
+
+`udpin:HOST:PORT` binds there and answers each vehicle at the address its packets came from (so
+several vehicles on one port each get their own alerts); `udpout:HOST:PORT` sends to a fixed peer
+(a vehicle or router that waits for a ground station) and reads its answers.
+
+Whatever arrives is untrusted: datagrams of any size (including empty and 64 KiB), garbage,
+truncated or badly checksummed packets and unknown message ids are counted and dropped, never
+raised. A datagram holds whole packets (MAVLink over UDP), so each datagram is parsed afresh: a
+torn or garbage tail cannot swallow the next datagram's packets. Each sender address has its own
+parser (and so its own sequence and, later, signing state).
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import time
+from collections import OrderedDict
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from quadfdi.sim.errors import QuadfdiError
+
+from .sources import Message
+
+MAX_DATAGRAM = 65535
+#: Parsers kept for this many sender addresses (least recently heard dropped first), so a flood
+#: of spoofed source addresses cannot grow memory without bound.
+MAX_PEERS = 1024
+
+
+class LinkError(QuadfdiError, ValueError):
+    """A connection string that cannot be used, or a socket that cannot be bound."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed `udpin:` / `udpout:` connection string."""
+
+    mode: str  # "udpin" or "udpout"
+    host: str
+    port: int
+
+    @classmethod
+    def parse(cls, url: str) -> Endpoint:
+        """`udpin:HOST:PORT` or `udpout:HOST:PORT` (`udp:` is pymavlink's alias of udpin; udpin port 0
+        binds any free port)."""
+        mode, _, rest = url.partition(":")
+        host, _, port = rest.rpartition(":")
+        mode = {"udp": "udpin"}.get(mode, mode)
+        lowest = 0 if mode == "udpin" else 1
+        if mode not in ("udpin", "udpout") or not host or not port.isdigit() or not lowest <= int(port) < 65536:
+            raise LinkError(f"{url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT (port 1-65535)")
+        return cls(mode, host.strip("[]"), int(port))
+
+    def __str__(self) -> str:
+        return f"{self.mode}:{self.host}:{self.port}"
+
+
+@dataclass
+class LinkStats:
+    """What arrived and what was dropped."""
+
+    datagrams: int = 0
+    bytes: int = 0
+    messages: int = 0
+    bad: int = 0  # packets that failed to decode (bad CRC, truncated, unknown message id, garbage)
+    empty: int = 0
+    send_errors: int = 0
+
+
+class UdpLink:
+    """A UDP socket speaking MAVLink: `receive` yields decoded messages, `send` answers a vehicle."""
+
+    def __init__(self, url: str) -> None:
+        self.endpoint = Endpoint.parse(url)
+        family = socket.AF_INET6 if ":" in self.endpoint.host else socket.AF_INET
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        self.stats = LinkStats()
+        self._parsers: OrderedDict[tuple, mavlink.MAVLink] = OrderedDict()
+        self._routes: dict[int, tuple] = {}  # sysid -> address its packets came from
+        self.peer: tuple | None = None
+        try:
+            if self.endpoint.mode == "udpin":
+                self.sock.bind((self.endpoint.host, self.endpoint.port))
+            else:
+                self.peer = socket.getaddrinfo(self.endpoint.host, self.endpoint.port, family, socket.SOCK_DGRAM)[0][4]
+        except OSError as exc:
+            self.sock.close()
+            raise LinkError(f"{self.endpoint}: cannot open: {exc.strerror or exc}") from None
+        self.sock.setblocking(False)
+
+    @property
+    def address(self) -> tuple:
+        """The local (host, port) the socket is bound to."""
+        return self.sock.getsockname()
+
+    def _parser(self, addr: tuple) -> mavlink.MAVLink:
+        mav = self._parsers.get(addr)
+        if mav is None:
+            mav = self._parsers[addr] = mavlink.MAVLink(None)
+            mav.robust_parsing = True
+            if len(self._parsers) > MAX_PEERS:
+                self._parsers.popitem(last=False)
+        else:
+            self._parsers.move_to_end(addr)
+        return mav
+
+    def _decode(self, data: bytes, addr: tuple) -> list:
+        mav = self._parser(addr)
+        mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - pymavlink raises assorted errors on hostile input
+            self.stats.bad += 1
+            self._parsers.pop(addr, None)  # its buffer may hold the rest of a bad packet
+            return []
+        good = []
+        for msg in msgs:
+            kind = msg.get_type()
+            if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
+                self.stats.bad += 1
+            else:
+                good.append(msg)
+        return good
+
+    def receive(self, timeout: float) -> list[Message]:
+        """Every message that arrives within `timeout` s (returns early once something arrived)."""
+        try:
+            ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout))
+        except (OSError, ValueError):  # closed meanwhile
+            return []
+        out: list[Message] = []
+        while ready:
+            try:
+                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+            except BlockingIOError:
+                break
+            except OSError:  # e.g. ICMP port unreachable reported on a udpout socket
+                break
+            now = time.time()
+            self.stats.datagrams += 1
+            self.stats.bytes += len(data)
+            if not data:
+                self.stats.empty += 1
+                continue
+            for msg in self._decode(data, addr):
+                self._routes[msg.get_srcSystem()] = addr
+                self.stats.messages += 1
+                out.append(Message(now, msg, addr))
+        return out
+
+    def send(self, data: bytes, sysid: int | None = None) -> None:
+        """To the peer (udpout) or to where vehicle `sysid`'s packets came from (udpin); send errors
+        are counted, never raised (a ground station going away must not stop detection)."""
+        addr = self.peer if self.peer is not None else self._routes.get(sysid) if sysid is not None else None
+        if addr is None:
+            return
+        try:
+            self.sock.sendto(data, addr)
+        except OSError:
+            self.stats.send_errors += 1
+
+    def __iter__(self) -> Iterator[Message]:
+        while self.sock.fileno() >= 0:
+            yield from self.receive(0.5)
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> UdpLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class UdpSender:
+    """An extra ground station (`--alerts udpout:HOST:PORT`): alerts only, nothing is read."""
+
+    def __init__(self, url: str) -> None:
+        endpoint = Endpoint.parse(url)
+        if endpoint.mode != "udpout":
+            raise LinkError(f"{url!r}: alerts go out to a ground station: expected udpout:HOST:PORT")
+        self.link = UdpLink(url)
+
+    def send(self, data: bytes, sysid: int | None = None) -> None:
+        self.link.send(data, sysid)
+
+    def close(self) -> None:
+        self.link.close()

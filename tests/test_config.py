@@ -1,0 +1,77 @@
+"""One place resolves the daemon's options: flag > QUADFDI_* environment > TOML file > default."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from quadfdi.daemon.cli import main
+from quadfdi.daemon.config import OPTIONS, ConfigError, DaemonConfig, Origin, check_file, resolve
+from quadfdi.models.align import AltitudeSource
+
+
+def test_every_option_is_a_config_field() -> None:
+    assert [o.name for o in OPTIONS] == list(DaemonConfig.__dataclass_fields__)
+
+
+def test_precedence_flag_env_file_default(tmp_path: Path) -> None:
+    path = tmp_path / "q.toml"
+    path.write_text('listen = "udpin:127.0.0.1:1"\nrepeat_s = 10\nresidual_hz = 1\n', encoding="utf-8")
+    env = {"QUADFDI_REPEAT_S": "20", "QUADFDI_RESIDUAL_HZ": "3"}
+    cfg, origins = resolve({"residual_hz": 4.0, "listen": None}, path, env)
+    assert (cfg.residual_hz, origins["residual_hz"]) == (4.0, Origin.FLAG)
+    assert (cfg.repeat_s, origins["repeat_s"]) == (20.0, Origin.ENV)
+    assert (cfg.listen, origins["listen"]) == ("udpin:127.0.0.1:1", Origin.FILE)
+    assert (cfg.gap_s, origins["gap_s"]) == (1.0, Origin.DEFAULT)
+
+
+def test_daemon_table_env_lists_and_enums(tmp_path: Path) -> None:
+    path = tmp_path / "q.toml"
+    path.write_text('[daemon]\naltitude = "local_position_ned"\nreply = false\n', encoding="utf-8")
+    cfg, _ = resolve({}, path, {"QUADFDI_ALERTS": "udpout:10.0.0.1:14550, udpout:10.0.0.2:14550"})
+    assert cfg.altitude is AltitudeSource.LOCAL_POSITION_NED and cfg.reply is False
+    assert cfg.alerts == ("udpout:10.0.0.1:14550", "udpout:10.0.0.2:14550")
+
+
+@pytest.mark.parametrize(("text", "problem"), [
+    ("bogus = 1", "unknown option 'bogus'"),
+    ("repeat_s = 0.5", "repeat_s = 0.5: must be a number in 1..86400"),
+    ('repeat_s = "soon"', "repeat_s = 'soon'"),
+    ("listen = 14550", "listen = 14550: must be a non-empty string"),
+    ('altitude = "baro"', "must be one of altitude, global_position_int, local_position_ned, vfr_hud"),
+    ("reply = 3", "reply = 3: must be true or false"),
+    ("listen = [", "not valid TOML"),
+])
+def test_bad_file_values_are_one_line_each(tmp_path: Path, text: str, problem: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text + "\n", encoding="utf-8")
+    problems = check_file(path)
+    assert len(problems) == 1 and problem in problems[0] and str(path) in problems[0]
+    with pytest.raises(ConfigError, match="bad.toml"):
+        resolve({}, path, {})
+
+
+def test_bad_env_value_names_the_variable() -> None:
+    with pytest.raises(ConfigError, match="QUADFDI_GAP_S"):
+        resolve({}, None, {"QUADFDI_GAP_S": "-1"})
+
+
+def test_config_show_and_check_commands(tmp_path: Path) -> None:
+    good, bad = tmp_path / "good.toml", tmp_path / "bad.toml"
+    good.write_text("repeat_s = 12\n", encoding="utf-8")
+    bad.write_text("repeat_s = -1\nfoo = 2\n", encoding="utf-8")
+    runner = CliRunner()
+    shown = runner.invoke(main, ["config", "show", "--config", str(good), "--gap-s", "2"],
+                          env={"QUADFDI_STALE_S": "3"})
+    assert shown.exit_code == 0, shown.output
+    lines = {line.split("=")[0].strip(): line for line in shown.output.splitlines()}
+    assert lines["repeat_s"].endswith("# file") and "12.0" in lines["repeat_s"]
+    assert lines["gap_s"].endswith("# flag") and lines["stale_s"].endswith("# env")
+    assert lines["listen"].endswith("# default")
+    checked = runner.invoke(main, ["config", "check", str(bad)])
+    assert checked.exit_code == 2 and len(checked.output.strip().splitlines()) == 2
+    assert runner.invoke(main, ["config", "check", str(good)]).exit_code == 0
+    usage = runner.invoke(main, ["daemon", "--config", str(bad)])
+    assert usage.exit_code == 2 and "quadfdi: error: config" in usage.output
