@@ -20,6 +20,7 @@ from quadfdi.sim.stream import FlightSummary, fly
 
 from .alerts_display import alerts
 from .demo import run_demo
+from .plot import plot
 
 
 class _Group(click.Group):
@@ -44,6 +45,7 @@ def main() -> None:
 
 
 main.add_command(alerts)
+main.add_command(plot)
 
 
 def _parse_fault(text: str) -> dict[str, Any]:

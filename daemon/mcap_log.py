@@ -450,9 +450,9 @@ def _parse(opcode: int, body: bytes) -> list[Channel | McapMessage]:
     return []
 
 
-def _records(path: Path) -> Iterator[Channel | McapMessage]:
+def _records(path: Path, position: Callable[[int], Any] | None = None) -> Iterator[Channel | McapMessage]:
     """Channels and messages of the data section in file order; McapError for a file that does not start
-    as MCAP, or a whole record that does not decode."""
+    as MCAP, or a whole record that does not decode. `position` is told each record's end offset."""
     with open(path, "rb") as fh:
         if fh.read(len(MAGIC)) != MAGIC:
             raise McapError("no MCAP magic at the start")
@@ -463,6 +463,8 @@ def _records(path: Path) -> Iterator[Channel | McapMessage]:
         for offset, opcode, body in records:
             if opcode in (Opcode.DATA_END, Opcode.FOOTER):
                 return
+            if position is not None:
+                position(offset + _RECORD_HEAD.size + len(body))
             try:
                 parsed = _parse(opcode, body)
             except Exception as exc:  # bytes that are not what the record says: struct, zstd, lz4, UTF-8, CRC
@@ -470,12 +472,13 @@ def _records(path: Path) -> Iterator[Channel | McapMessage]:
             yield from parsed
 
 
-def read_mcap(path: str | Path, topics: Collection[str] | None = None) -> Iterator[tuple[Channel, McapMessage]]:
+def read_mcap(path: str | Path, topics: Collection[str] | None = None,
+              position: Callable[[int], Any] | None = None) -> Iterator[tuple[Channel, McapMessage]]:
     """(channel, message) for every message on `topics` (all by default) in file order, of a whole file
     or one cut short by a crash: reading stops quietly after the last whole record. Raises McapError
     (without the path) for a file that is not MCAP or is damaged before its end, OSError when unreadable."""
     channels: dict[int, Channel] = {}
-    for record in _records(Path(path)):
+    for record in _records(Path(path), position):
         if isinstance(record, Channel):
             channels[record.id] = record
             continue

@@ -20,13 +20,15 @@ from quadfdi.models.align import Aligner
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.decision import Event
 from quadfdi.models.pipeline import Pipeline, VehicleState
-from quadfdi.models.replay import PROGRESS_EVERY, ReplaySummary
+from quadfdi.models.replay import ReplaySummary
 from quadfdi.models.tick import Tick
 
 from .alerter import Alert, Alerter, alert_text
 from .mcap_log import McapLog
 from .sources import Message
 
+#: A replay's progress bar is redrawn this often (s), once the replay has taken that long.
+PROGRESS_S = 0.5
 #: /fdi/state is written once per this many seconds of vehicle time per vehicle (and on events).
 STATE_PERIOD_S = 1.0
 
@@ -130,17 +132,32 @@ class Monitor:
 
 def replay(bundle: Bundle, source: Iterable[Message], *, on_event: Callable[[Event], Any] | None = None,
            log: McapLog | None = None, progress: TextIO | None = None) -> ReplaySummary:
-    """Every message of a recorded flight through a fresh Monitor, as fast as the CPU goes."""
+    """Every message of a recorded flight through a fresh Monitor, as fast as the CPU goes. With a
+    `progress` stream, a bar (for sources that know how far through their file they are) is
+    redrawn there every PROGRESS_S while the replay takes longer than that."""
     monitor = Monitor(bundle, log=log, on_event=on_event)
-    start = time.perf_counter()
+    start = last = time.perf_counter()
+    fraction = getattr(source, "fraction", None)
+    drawn = False
     try:
         for item in source:
             monitor.handle(item)
-            if progress is not None and monitor.messages % PROGRESS_EVERY == 0:
-                progress.write(f"\rreplay: {monitor.messages} messages, {time.perf_counter() - start:.1f} s")
+            if progress is not None and monitor.messages % 1000 == 0 and time.perf_counter() - last >= PROGRESS_S:
+                last = time.perf_counter()
+                progress.write("\r" + _bar(fraction() if fraction else None, monitor.messages, last - start))
                 progress.flush()
+                drawn = True
     finally:
         monitor.close()
-    if progress is not None and monitor.messages >= PROGRESS_EVERY:
-        progress.write("\n")
+    if drawn:
+        progress.write("\r" + _bar(1.0 if fraction else None, monitor.messages, time.perf_counter() - start) + "\n")
     return monitor.summary(time.perf_counter() - start)
+
+
+def _bar(fraction: float | None, messages: int, seconds: float, width: int = 30) -> str:
+    """`replay: [#######.......]  45 %  123456 messages  3.2 s` (no bar when the share is unknown)."""
+    head = "replay: "
+    if fraction is not None:
+        filled = round(width * fraction)
+        head += f"[{'#' * filled}{'.' * (width - filled)}] {100 * fraction:3.0f} %  "
+    return head + f"{messages} messages  {seconds:.1f} s"

@@ -130,21 +130,40 @@ def _tlog_records(data: Iterator[bytes]) -> Iterator[Message]:
         i = end
 
 
-def _read_chunks(path: Path) -> Iterator[bytes]:
-    with open(path, "rb") as fh:
-        while chunk := fh.read(_CHUNK):
-            yield chunk
+class _FileProgress:
+    """How far through its file a file source has read (for a progress bar)."""
+
+    path: Path
+    bytes_read: int = 0
+
+    def fraction(self) -> float:
+        """Share of the file read so far, 0..1."""
+        try:
+            size = self.path.stat().st_size
+        except OSError:
+            return 0.0
+        return min(1.0, self.bytes_read / size) if size else 1.0
+
+    def _at(self, offset: int) -> None:
+        self.bytes_read = offset
 
 
-class TlogSource:
+class TlogSource(_FileProgress):
     """A .tlog file; each iteration reads it afresh."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
 
+    def _chunks(self) -> Iterator[bytes]:
+        with open(self.path, "rb") as fh:
+            while chunk := fh.read(_CHUNK):
+                self.bytes_read = fh.tell()
+                yield chunk
+
     def __iter__(self) -> Iterator[Message]:
+        self.bytes_read = 0
         try:
-            yield from _tlog_records(_read_chunks(self.path))
+            yield from _tlog_records(self._chunks())
         except OSError as exc:
             raise DataError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
 
@@ -152,7 +171,7 @@ class TlogSource:
         return f"TlogSource({str(self.path)!r})"
 
 
-class McapSource:
+class McapSource(_FileProgress):
     """The raw MAVLink packets on channel `topic` of an MCAP file; each iteration reads it afresh.
 
     A file cut short (the daemon killed while logging: no summary, maybe a torn last chunk) gives the
@@ -168,8 +187,9 @@ class McapSource:
         from quadfdi.daemon.mcap_log import read_mcap
 
         mav = _parser()
+        self.bytes_read = 0
         try:
-            for _channel, record in read_mcap(self.path, topics=(self.topic,)):
+            for _channel, record in read_mcap(self.path, topics=(self.topic,), position=self._at):
                 t = record.log_time * 1e-9
                 for msg in mav.parse_buffer(bytes(record.data)) or ():
                     if msg.get_type() == "BAD_DATA":

@@ -12,9 +12,6 @@ from typing import Any
 from .decision import EventKind
 from .pipeline import Pipeline
 
-#: Print progress every this many messages (only when a progress stream is given).
-PROGRESS_EVERY = 50_000
-
 
 @dataclass
 class ReplaySummary:

@@ -31,13 +31,17 @@ def run(*args: str):
 
 
 def test_a_roll_fault_comes_out_as_one_json_event_line(tmp_path: Path):
-    result = run(str(tlog(tmp_path, [{"sensor": "roll", "kind": "abrupt", "onset_s": 30.0, "magnitude": 0.1}])))
+    result = run(str(tlog(tmp_path, [{"sensor": "roll", "kind": "abrupt", "onset_s": 30.0, "magnitude": 0.1}])),
+                 "--mcap", str(tmp_path / "logs") + "/")
     assert result.exit_code == 0, result.output
     events = [json.loads(line) for line in result.stdout.splitlines()]
     assert [(e["event"], e["fault"], e["sysid"]) for e in events] == [("fault_detected", "roll", 1)]
     assert set(events[0]) == {"t", "sysid", "event", "fault", "confidence"}
     assert 30.0 <= events[0]["t"] <= 31.0 and 0.9 <= events[0]["confidence"] <= 1.0
     assert "faults found" in result.stderr and "roll at" in result.stderr
+    (mcap,) = (tmp_path / "logs").glob("quadfdi-*.mcap")
+    again = run(str(mcap))
+    assert again.exit_code == 0 and again.stdout == result.stdout
 
 
 def test_events_file_and_json_summary(tmp_path: Path):
@@ -74,8 +78,13 @@ def _real_logs() -> list[Path]:
 @pytest.mark.skipif(not _real_logs(), reason=f"real logs not found at {REAL_LOGS}")
 @pytest.mark.parametrize("path", _real_logs(), ids=lambda p: p.name)
 def test_every_real_log_replays_without_a_fault_and_says_why(path: Path, tmp_path: Path):
-    result = run(str(path), "--events", str(tmp_path / "e.jsonl"), "--json")
+    result = run(str(path), "--events", str(tmp_path / "e.jsonl"), "--json", "--mcap", str(tmp_path / "run.mcap"))
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
     assert summary["faults_found"] == []
     assert "model does not apply" in result.stderr or "nothing to check" in result.stderr
+    # the replay's MCAP holds every message of the log, byte for byte: replaying it says the same
+    again = run(str(tmp_path / "run.mcap"), "--events", str(tmp_path / "e2.jsonl"), "--json")
+    assert again.exit_code == 0, again.output
+    assert json.loads(again.stdout)["vehicles"] == summary["vehicles"]
+    assert json.loads(again.stdout)["messages"] == summary["messages"]

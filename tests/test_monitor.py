@@ -1,0 +1,79 @@
+"""The Monitor, the loop body live and replay share: what it logs, says and counts per message."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import pytest
+
+from quadfdi.daemon import monitor as monitor_module
+from quadfdi.daemon.alerter import Alerter
+from quadfdi.daemon.demo import demo_scenario
+from quadfdi.daemon.mcap_log import McapLog, read_mcap
+from quadfdi.daemon.monitor import Monitor, replay, vehicle_time
+from quadfdi.daemon.sources import TlogSource
+from quadfdi.models.bundle import Bundle
+from quadfdi.sim.run import simulate
+from quadfdi.sim.stream import write_tlog
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("flight") / "roll.tlog"
+    write_tlog(simulate(demo_scenario(26.0)), path)  # roll +0.1 at 20 s
+    return path
+
+
+def test_replay_logs_every_message_residuals_classes_state_and_the_alert(flight: Path, tmp_path: Path) -> None:
+    events: list = []
+    summary = replay(Bundle.load(), TlogSource(flight), on_event=events.append, log=McapLog(tmp_path / "r.mcap"))
+    counts: dict[str, int] = {}
+    records: dict[str, list] = {}
+    for channel, message in read_mcap(tmp_path / "r.mcap"):
+        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        records.setdefault(channel.topic, []).append(message)
+    n = summary.messages
+    assert counts["/mavlink/raw"] == n
+    assert n == sum(v for k, v in counts.items() if k.startswith("/mavlink/") and k != "/mavlink/raw")
+    ticks = summary.vehicles[1]["ticks"]
+    assert counts["/mavlink/ATTITUDE"] == ticks == 260
+    assert counts["/fdi/residuals"] == counts["/fdi/classification"] == summary.vehicles[1]["classified"]
+    assert 20 <= counts["/fdi/state"] <= 30  # once per flight second, and on the event
+    (alert,) = [json.loads(m.data) for m in records["/fdi/alerts"]]
+    assert alert["message"].startswith("FDI: roll sensor fault (p=") and len(events) == 1
+    first = records["/mavlink/ATTITUDE"][0]
+    assert first.publish_time == int(json.loads(first.data)["time_boot_ms"]) * 1_000_000
+    assert first.log_time != first.publish_time  # log time = receive (tlog) time
+
+
+def test_progress_bar_reaches_100_percent(flight: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(monitor_module, "PROGRESS_S", 0.0)
+    out = io.StringIO()
+    replay(Bundle.load(), TlogSource(flight), progress=out)
+    last = out.getvalue().rstrip().split("\r")[-1]
+    assert last.startswith("replay: [" + "#" * 30 + "] 100 %")
+
+
+def test_alerter_sends_the_detection_and_heartbeats_as_the_vehicle(flight: Path) -> None:
+    sent: list[tuple[int, bytes]] = []
+    alerter = Alerter(lambda data, sysid: sent.append((sysid, data)))
+    mon = Monitor(Bundle.load(), alerter=alerter)
+    for item in TlogSource(flight):
+        mon.handle(item, now=item.t_recv)
+        mon.housekeeping(item.t_recv)
+    assert alerter.sent["STATUSTEXT"] == 1 and 24 <= alerter.sent["HEARTBEAT"] <= 28
+    classified = mon.pipeline.vehicles[1].classified  # 10 Hz ticks; residuals go out at 2 Hz
+    assert abs(alerter.sent["NAMED_VALUE_FLOAT"] // 4 - classified / 5) <= 2
+    assert {sysid for sysid, _ in sent} == {1}
+
+
+def test_vehicle_time_reads_boot_clocks_only() -> None:
+    class Msg:
+        pass
+
+    boot, unix, none = Msg(), Msg(), Msg()
+    boot.time_boot_ms = 1500
+    unix.time_usec = 1_700_000_000_000_000  # Unix time, not a boot clock
+    assert vehicle_time(boot) == 1.5 and vehicle_time(unix) is None and vehicle_time(none) is None
