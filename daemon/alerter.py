@@ -24,6 +24,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quadfdi.models.decision import Event, EventKind
 
+from .signing import Signer
+
 COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 HEARTBEAT_S = 1.0
 MAX_TEXT = 50
@@ -66,8 +68,10 @@ def alert_text(event: Event) -> tuple[Severity, str]:
 class Alerter:
     """Turns events into STATUSTEXT, repeats active faults, and keeps each vehicle's HEARTBEAT."""
 
-    def __init__(self, send: Send, *, repeat_s: float = 30.0, residual_hz: float = 2.0) -> None:
+    def __init__(self, send: Send, *, repeat_s: float = 30.0, residual_hz: float = 2.0,
+                 signer: Signer | None = None) -> None:
         self.send = send
+        self.signer = signer
         self.repeat_s = repeat_s
         self.residual_period = math.inf if residual_hz <= 0 else 1.0 / residual_hz
         self._encoders: dict[int, mavlink.MAVLink] = {}
@@ -81,6 +85,8 @@ class Alerter:
         mav = self._encoders.get(sysid)
         if mav is None:
             mav = self._encoders[sysid] = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
+            if self.signer is not None:
+                self.signer.sign(mav)
         return mav
 
     def _emit(self, sysid: int, msg) -> None:

@@ -321,9 +321,11 @@ def evaluate(suite: str, model_dir: Path | None, as_json: bool) -> None:
 #: How each daemon option is spelled as a flag (the help and defaults come from daemon.config).
 _FLAG_KWARGS: dict[str, dict[str, Any]] = {
     "listen": {"metavar": "URL"}, "alerts": {"multiple": True, "metavar": "udpout:HOST:PORT"},
-    "reply": {}, "mcap": {"metavar": "PATH"}, "model": {"metavar": "DIR"},
+    "reply": {}, "mcap": {"metavar": "PATH"},
+    "mcap_max_mb": {"type": float}, "mcap_max_h": {"type": float}, "model": {"metavar": "DIR"},
     "events": {"metavar": "FILE"}, "repeat_s": {"type": float}, "residual_hz": {"type": float},
-    "altitude": {"metavar": "SOURCE"}, "inputs": {"metavar": "SOURCE"}, "gap_s": {"type": float},
+    "altitude": {"metavar": "SOURCE"}, "inputs": {"metavar": "SOURCE"}, "signing_key": {"metavar": "FILE"},
+    "require_signed": {}, "state_dir": {"metavar": "DIR"}, "gap_s": {"type": float},
     "stale_s": {"type": float},
 }
 
@@ -334,7 +336,7 @@ def _daemon_options(func):
 
     for option in reversed(OPTIONS):
         name = "--" + option.name.replace("_", "-")
-        decls = [f"{name}/--no-{option.name}" if isinstance(option.default, bool) else name, option.name]
+        decls = [f"{name}/--no-{name[2:]}" if isinstance(option.default, bool) else name, option.name]
         func = click.option(*decls, help=f"{option.help} [default: {_default_text(option.default)}]",
                             default=None, **_FLAG_KWARGS[option.name])(func)
     return click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),

@@ -91,6 +91,10 @@ def _number(lo: float, hi: float) -> Callable[[Any], float]:
     return convert
 
 
+def _optional(convert: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    return lambda v: None if v is None or v == "" else convert(v)
+
+
 def _flag(v: Any) -> bool:
     if isinstance(v, str) and v.lower() in ("1", "true", "yes", "on", "0", "false", "no", "off"):
         return v.lower() in ("1", "true", "yes", "on")
@@ -115,6 +119,10 @@ OPTIONS: tuple[Option, ...] = (
     Option("alerts", (), _texts, "Extra ground stations for alerts, udpout:HOST:PORT each."),
     Option("reply", True, _flag, "Also send alerts back to where each vehicle's telemetry came from."),
     Option("mcap", None, _path_text, "MCAP log: a file, or a directory for one timestamped file per run."),
+    Option("mcap_max_mb", None, _optional(_number(1.0, 1e6)), "Start a new MCAP file after this many MB "
+           "(needs --mcap DIR/)."),
+    Option("mcap_max_h", None, _optional(_number(0.01, 8760.0)), "Start a new MCAP file after this many hours "
+           "(needs --mcap DIR/)."),
     Option("model", None, _path, "Model directory (none: the committed default model)."),
     Option("events", None, _path, "Write events as JSON lines to this file instead of stdout."),
     Option("repeat_s", 30.0, _number(1.0, 86400.0), "Repeat an active fault's alert every this many s."),
@@ -122,6 +130,10 @@ OPTIONS: tuple[Option, ...] = (
     Option("altitude", AltitudeSource.ALTITUDE, _choice(AltitudeSource), "Which message gives the altitude."),
     Option("inputs", InputSource.ACTUATOR_CONTROL_TARGET, _choice(InputSource),
            "Which message gives the control inputs (servo_output_raw: through the quad-X mixer inversion)."),
+    Option("signing_key", None, _path, "MAVLink 2 signing key file (32 raw bytes, or a passphrase hashed with "
+           "SHA-256 as MAVProxy does): everything sent is signed, signed packets received are checked."),
+    Option("require_signed", False, _flag, "Drop (count, never process) unsigned or badly signed packets."),
+    Option("state_dir", None, _path, "Where the signing timestamp is kept (default: $STATE_DIRECTORY under systemd)."),
     Option("gap_s", 1.0, _number(0.05, 3600.0), "A telemetry gap longer than this resets the model state."),
     Option("stale_s", 1.0, _number(0.05, 3600.0), "Altitude, inputs or IMU older than this count as missing."),
 )
@@ -136,12 +148,17 @@ class DaemonConfig:
     alerts: tuple[str, ...]
     reply: bool
     mcap: str | None
+    mcap_max_mb: float | None
+    mcap_max_h: float | None
     model: Path | None
     events: Path | None
     repeat_s: float
     residual_hz: float
     altitude: AltitudeSource
     inputs: InputSource
+    signing_key: Path | None
+    require_signed: bool
+    state_dir: Path | None
     gap_s: float
     stale_s: float
 
@@ -212,6 +229,11 @@ def resolve(flags: Mapping[str, Any], config: Path | None = None, env: Mapping[s
                      Origin.FILE: f"config {path}"}[origin]
             raise ConfigError(f"{where}: {option.name} = {raw!r}: {exc}") from None
         origins[option.name] = origin
+    rotating = values["mcap_max_mb"] is not None or values["mcap_max_h"] is not None
+    if rotating and not (values["mcap"] or "").endswith("/") and not Path(values["mcap"] or "").is_dir():
+        raise ConfigError("mcap_max_mb / mcap_max_h rotate files in a directory: give mcap as DIR/")
+    if values["require_signed"] and values["signing_key"] is None:
+        raise ConfigError("require_signed needs a signing_key (--signing-key FILE)")
     return DaemonConfig(**values), origins
 
 

@@ -229,13 +229,20 @@ def resolve_mcap_path(path: str | Path, now: datetime | None = None) -> Path:
     return next(p for p in _names(directory, now) if not p.exists())
 
 
+def open_for_writing(path: str | Path, *, append: bool = False) -> BinaryIO:
+    """A log file opened for writing without following a symbolic link at its name (O_NOFOLLOW): a
+    link planted where the daemon writes cannot redirect its output to another file."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | (os.O_APPEND if append else os.O_TRUNC)
+    return os.fdopen(os.open(path, flags, 0o644), "ab" if append else "wb")
+
+
 def _open_log(path: str | Path) -> tuple[Path, BinaryIO]:
     """Create the log file for `--mcap PATH` (and any missing folders above it); in a folder, claim a fresh
     name atomically (O_EXCL), so two runs starting in the same second get different files."""
     directory = _as_directory(path)
     if directory is None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        return Path(path), open(path, "wb")
+        return Path(path), open_for_writing(path)
     directory.mkdir(parents=True, exist_ok=True)
     candidates = _names(directory, None)
     while True:
@@ -343,6 +350,14 @@ class McapLog:
                 "name": f"quadfdi sysid {sysid}", "file": "", "line": 0}
         self._write(t_recv, t, (_ALERTS, _dumps(body)))
 
+    @property
+    def bytes_on_disk(self) -> int:
+        """Bytes of the file written so far (closed chunks; 0 once closed or failed)."""
+        try:
+            return self._fh.tell() if self._fh is not None else 0
+        except (OSError, ValueError):
+            return 0
+
     def flush_if_due(self) -> None:
         """Close the open chunk if `flush_s` has passed since the last one closed (for an idle timer, so a
         quiet link also loses at most ~flush_s on a crash)."""
@@ -420,6 +435,66 @@ class McapLog:
     def __repr__(self) -> str:
         state = self.error or ("open" if self._writer is not None else "closed")
         return f"McapLog({str(self.path)!r}, {self.messages_written} messages, {state})"
+
+
+class RotatingLog:
+    """MCAP files one after another in a directory: a new one starts when the current one has
+    reached `max_bytes` on disk or is `max_s` old (either may be None: no limit). Same methods as
+    McapLog; after a disk error no new file is tried (it is reported once, by McapLog)."""
+
+    def __init__(self, directory: str | Path, *, max_bytes: int | None = None, max_s: float | None = None,
+                 clock: Callable[[], float] = time.monotonic, **options: Any) -> None:
+        self.directory = str(directory).rstrip("/") + "/"
+        self.max_bytes, self.max_s, self._clock, self._options = max_bytes, max_s, clock, options
+        self.files: list[Path] = []
+        self._open()
+
+    def _open(self) -> None:
+        self.current = McapLog(self.directory, clock=self._clock, **self._options)
+        self.files.append(self.current.path)
+        self._started = self._clock()
+
+    @property
+    def path(self) -> Path:
+        return self.current.path
+
+    @property
+    def error(self) -> str | None:
+        return self.current.error
+
+    def _rotate_if_due(self) -> None:
+        log = self.current
+        if log.error is not None:
+            return
+        full = self.max_bytes is not None and log.bytes_on_disk >= self.max_bytes
+        old = self.max_s is not None and self._clock() - self._started >= self.max_s
+        if full or old:
+            log.close()
+            self._open()
+
+    def mavlink(self, t_recv: float, msg: Any, t_vehicle: float | None = None) -> None:
+        self._rotate_if_due()
+        self.current.mavlink(t_recv, msg, t_vehicle)
+
+    def residuals(self, t_recv: float, t: float, sysid: int, r: Sequence[float]) -> None:
+        self.current.residuals(t_recv, t, sysid, r)
+
+    def classification(self, t_recv: float, t: float, sysid: int, proba: Sequence[float]) -> None:
+        self.current.classification(t_recv, t, sysid, proba)
+
+    def state(self, t_recv: float, t: float, sysid: int, active: Sequence[str], ticks: int,
+              reason: str | None) -> None:
+        self.current.state(t_recv, t, sysid, active, ticks, reason)
+
+    def alert(self, t_recv: float, t: float, severity: int, text: str, sysid: int) -> None:
+        self.current.alert(t_recv, t, severity, text, sysid)
+
+    def flush_if_due(self) -> None:
+        self._rotate_if_due()
+        self.current.flush_if_due()
+
+    def close(self) -> None:
+        self.current.close()
 
 
 # --- reading, also a file cut short by a crash (no summary, no footer, maybe a torn last record) ---

@@ -16,6 +16,8 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any, TextIO
 
+import numpy as np
+
 from quadfdi.models.align import Aligner
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.decision import Event
@@ -23,14 +25,15 @@ from quadfdi.models.pipeline import Pipeline, VehicleState
 from quadfdi.models.replay import ReplaySummary
 from quadfdi.models.tick import Tick
 
-from .alerter import Alert, Alerter, alert_text
-from .mcap_log import McapLog
+from .alerter import Alert, Alerter, Severity, alert_text
+from .mcap_log import McapLog, RotatingLog
 from .sources import Message
 
 #: A replay's progress bar is redrawn this often (s), once the replay has taken that long.
 PROGRESS_S = 0.5
 #: /fdi/state is written once per this many seconds of vehicle time per vehicle (and on events).
 STATE_PERIOD_S = 1.0
+STALE_TEXT = "FDI: inputs stale"
 
 
 def vehicle_time(msg: Any) -> float | None:
@@ -45,7 +48,7 @@ def vehicle_time(msg: Any) -> float | None:
 class Monitor:
     """Drives one Pipeline and fans its results out to the MCAP log, the alerter and an event sink."""
 
-    def __init__(self, bundle: Bundle, *, log: McapLog | None = None, alerter: Alerter | None = None,
+    def __init__(self, bundle: Bundle, *, log: McapLog | RotatingLog | None = None, alerter: Alerter | None = None,
                  on_event: Callable[[Event], Any] | None = None, aligner: Aligner | None = None) -> None:
         self.pipeline = Pipeline(bundle, aligner, on_tick=self._on_tick)
         self.log = log
@@ -55,6 +58,7 @@ class Monitor:
         self._t_recv = 0.0
         self._now = 0.0
         self._state_t: dict[int, float] = {}
+        self._stale: set[int] = set()
 
     def handle(self, item: Message, now: float | None = None) -> list[Event]:
         """One received message; `now` (monotonic s) times the alerter, default the receive time."""
@@ -98,6 +102,7 @@ class Monitor:
             self.log.alert(self._t_recv, t, int(alert.severity), alert.text, alert.sysid)
 
     def _on_tick(self, state: VehicleState, tick: Tick) -> None:
+        self._check_inputs(state, tick)
         if self.alerter is not None:
             self.alerter.seen(tick.sysid, self._now)
             if state.residual is not None:
@@ -111,6 +116,19 @@ class Monitor:
         last = self._state_t.get(tick.sysid, -float("inf"))
         if not 0.0 <= tick.t - last < STATE_PERIOD_S:  # due, or the vehicle's clock went back
             self._write_state(state, tick.t)
+
+    def _check_inputs(self, state: VehicleState, tick: Tick) -> None:
+        """Once per episode, a WARNING when a vehicle whose inputs were classified stops sending them
+        (no class is raised meanwhile: the pipeline has nothing to classify)."""
+        fresh = bool(np.all(np.isfinite(tick.u)))
+        if fresh:
+            self._stale.discard(tick.sysid)
+        elif state.classified > 0 and tick.sysid not in self._stale:
+            self._stale.add(tick.sysid)
+            if self.alerter is not None:
+                self._log_alert(self.alerter.say(tick.sysid, Severity.WARNING, STALE_TEXT, self._now), tick.t)
+            elif self.log is not None:
+                self.log.alert(self._t_recv, tick.t, int(Severity.WARNING), STALE_TEXT, tick.sysid)
 
     def _write_state(self, state: VehicleState, t: float) -> None:
         if self.log is None:

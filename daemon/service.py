@@ -8,12 +8,15 @@ and reported once per kind on stderr; it never stops the daemon or loses what wa
 
 from __future__ import annotations
 
+import io
+import os
 import sys
 import threading
 import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TextIO
 
 from quadfdi.models.align import Aligner
@@ -21,12 +24,16 @@ from quadfdi.models.bundle import Bundle
 from quadfdi.models.decision import Event
 
 from .alerter import Alerter
-from .config import DaemonConfig
-from .mcap_log import McapLog
+from .config import ConfigError, DaemonConfig
+from .mcap_log import McapLog, RotatingLog, open_for_writing
 from .monitor import Monitor
+from .sd_notify import Notifier
+from .signing import Signer, load_key
 from .udp import UdpLink, UdpSender
 
 POLL_S = 0.2
+#: systemd STATUS= is refreshed this often (s).
+STATUS_S = 5.0
 
 
 @dataclass
@@ -42,12 +49,20 @@ class DaemonStats:
 
 
 def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: TextIO | None = None,
-               err: TextIO | None = None, on_ready: Callable[[UdpLink], None] | None = None) -> DaemonStats:
-    """Load the model, bind the link, then monitor until `stop` is set (or Ctrl-C)."""
+               err: TextIO | None = None, on_ready: Callable[[UdpLink], None] | None = None,
+               notifier: Notifier | None = None) -> DaemonStats:
+    """Load the model, bind the link, then monitor until `stop` is set (or Ctrl-C). Under systemd
+    (`notifier`, default from the environment) READY=1 follows the model load, kernel compilation
+    and bind; the loop pings the watchdog and keeps STATUS= current; STOPPING=1 on the way out."""
     stop = stop or threading.Event()
+    notifier = notifier or Notifier()
     out, err = out or sys.stdout, err or sys.stderr
     bundle = Bundle.load(cfg.model)
-    link = UdpLink(cfg.listen)
+    signer = None
+    if cfg.signing_key is not None:
+        signer = Signer(load_key(cfg.signing_key), cfg.state_dir or _systemd_state_dir())
+    events_out = _open_events(cfg.events) if cfg.events is not None else out
+    link = UdpLink(cfg.listen, signer, cfg.require_signed)
     senders = [UdpSender(url) for url in cfg.alerts]
 
     def send(data: bytes, sysid: int) -> None:
@@ -57,12 +72,8 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
             sender.send(data, sysid)
 
     stats = DaemonStats()
-    log = None
-    if cfg.mcap is not None:
-        log = McapLog(cfg.mcap, on_error=lambda reason: _say(err, f"MCAP log stopped: {reason}; "
-                                                                   "detection and alerts go on"))
-        stats.mcap = str(log.path)
-    events_out = open(cfg.events, "a", encoding="utf-8") if cfg.events is not None else out  # noqa: SIM115
+    log = _open_log(cfg, err)
+    stats.mcap = None if log is None else str(log.path)
 
     def on_event(event: Event) -> None:
         stats.events.append(event)
@@ -70,11 +81,13 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
         events_out.flush()
 
     aligner = Aligner(altitude=cfg.altitude, inputs=cfg.inputs, gap_s=cfg.gap_s, stale_s=cfg.stale_s)
-    alerter = Alerter(send, repeat_s=cfg.repeat_s, residual_hz=cfg.residual_hz)
+    alerter = Alerter(send, repeat_s=cfg.repeat_s, residual_hz=cfg.residual_hz, signer=signer)
     monitor = Monitor(bundle, log=log, alerter=alerter, on_event=on_event, aligner=aligner)
     monitor.pipeline.warm_up()
     if on_ready is not None:
         on_ready(link)
+    notifier.ready(f"listening on {link.endpoint}")
+    status_t, status_ticks = time.monotonic(), 0
     try:
         while not stop.is_set():
             for item in link.receive(POLL_S):
@@ -82,11 +95,23 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
                     monitor.handle(item, time.monotonic())
                 except Exception as exc:  # noqa: BLE001 - the daemon must outlive any one message
                     _report(stats, exc, err)
+            now = time.monotonic()
             try:
-                monitor.housekeeping(time.monotonic())
+                monitor.housekeeping(now)
             except Exception as exc:  # noqa: BLE001
                 _report(stats, exc, err)
+            notifier.ping(now)
+            if now - status_t >= STATUS_S:
+                ticks = sum(v.ticks for v in monitor.pipeline.vehicles.values())
+                notifier.status(status_line(monitor, (ticks - status_ticks) / (now - status_t), log))
+                status_t, status_ticks = now, ticks
+                if signer is not None:
+                    signer.save()
     finally:
+        if signer is not None:
+            signer.save()
+        notifier.stopping()
+        notifier.close()
         monitor.close()
         link.close()
         for sender in senders:
@@ -97,6 +122,44 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
         stats.link = vars(link.stats).copy()
         stats.alerts_sent = dict(alerter.sent)
     return stats
+
+
+def _systemd_state_dir() -> Path | None:
+    """The unit's StateDirectory= (systemd passes it as $STATE_DIRECTORY), if any."""
+    value = os.environ.get("STATE_DIRECTORY", "")
+    return Path(value.split(":")[0]) if value else None
+
+
+def _open_log(cfg: DaemonConfig, err: TextIO) -> McapLog | RotatingLog | None:
+    """The MCAP log the options ask for (rotating when a size or age limit is set), or None."""
+    if cfg.mcap is None:
+        return None
+
+    def on_error(reason: str) -> None:
+        _say(err, f"MCAP log stopped: {reason}; detection and alerts go on")
+
+    if cfg.mcap_max_mb is None and cfg.mcap_max_h is None:
+        return McapLog(cfg.mcap, on_error=on_error)
+    return RotatingLog(cfg.mcap, on_error=on_error,
+                       max_bytes=None if cfg.mcap_max_mb is None else int(cfg.mcap_max_mb * 1e6),
+                       max_s=None if cfg.mcap_max_h is None else cfg.mcap_max_h * 3600.0)
+
+
+def _open_events(path: Path) -> TextIO:
+    try:
+        return io.TextIOWrapper(open_for_writing(path, append=True), encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"--events {path}: cannot open: {exc.strerror or exc}") from None
+
+
+def status_line(monitor: Monitor, ticks_per_s: float, log: McapLog | RotatingLog | None) -> str:
+    """systemd STATUS=: vehicles seen, ticks/s, active faults, and a stopped MCAP log."""
+    vehicles = monitor.pipeline.vehicles
+    active = [f"{sysid}:{fault}" for sysid, v in sorted(vehicles.items()) for fault in sorted(v.decider.active)]
+    line = f"{len(vehicles)} vehicles, {ticks_per_s:.0f} ticks/s, active faults: {' '.join(active) or 'none'}"
+    if log is not None and log.error is not None:
+        line += "; MCAP log stopped (disk?)"
+    return line
 
 
 def _say(err: TextIO, line: str) -> None:

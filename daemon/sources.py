@@ -18,6 +18,7 @@ input and altitude messages each vehicle actually sends and refusing a file with
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,7 +79,7 @@ def _parser() -> mavlink.MAVLink:
     return mav
 
 
-def _packet_length(buf: bytes | bytearray, i: int) -> int:
+def packet_length(buf: bytes | bytearray, i: int) -> int:
     """Length of the MAVLink packet starting at buf[i], 0 if buf[i] is no start marker; the header
     bytes it reads must be in buf."""
     magic = buf[i]
@@ -89,13 +90,27 @@ def _packet_length(buf: bytes | bytearray, i: int) -> int:
     return 0
 
 
-def _decode(mav: mavlink.MAVLink, packet: bytes | bytearray) -> Any | None:
-    """The message in one whole packet, or None when it does not decode (bad CRC, bad length)."""
+def decode_packet(mav: mavlink.MAVLink, packet: bytes | bytearray) -> Any:
+    """The message in one whole packet; MAVError (bad CRC, bad length, bad signature, ...) when it
+    does not decode. Framing first and decoding whole packets is faster than pymavlink's byte-wise
+    parse_buffer, and a torn packet cannot swallow the next one."""
     try:
         msg = mav.decode(bytearray(packet))
-    except (mavlink.MAVError, IndexError, ValueError, TypeError, UnicodeError):
+    except mavlink.MAVError:
+        raise
+    except (IndexError, ValueError, TypeError, UnicodeError, struct.error) as exc:
+        raise mavlink.MAVError(f"undecodable packet: {exc}") from None
+    if msg.get_type() == "BAD_DATA":
+        raise mavlink.MAVError(getattr(msg, "reason", "bad data"))
+    return msg
+
+
+def _decode(mav: mavlink.MAVLink, packet: bytes | bytearray) -> Any | None:
+    """The message in one whole packet, or None when it does not decode."""
+    try:
+        return decode_packet(mav, packet)
+    except mavlink.MAVError:
         return None
-    return None if msg.get_type() == "BAD_DATA" else msg
 
 
 def _tlog_records(data: Iterator[bytes]) -> Iterator[Message]:
@@ -115,7 +130,7 @@ def _tlog_records(data: Iterator[bytes]) -> Iterator[Message]:
             eof = True
         if len(buf) - i < _STAMP + 3:
             return
-        length = _packet_length(buf, i + _STAMP)
+        length = packet_length(buf, i + _STAMP)
         end = i + _STAMP + length
         if length == 0 or end > len(buf):  # no start marker, or a torn last record: resynchronise
             i += 1
@@ -217,7 +232,7 @@ def _looks_like_tlog(head: bytes) -> bool:
     for i in range(max(0, len(head) - _STAMP - 2)):
         if head[i + _STAMP] not in (_V1, _V2):
             continue
-        end = i + _STAMP + _packet_length(head, i + _STAMP)
+        end = i + _STAMP + packet_length(head, i + _STAMP)
         if end > len(head):
             continue
         msg = _decode(mav, head[i + _STAMP:end])
@@ -227,7 +242,7 @@ def _looks_like_tlog(head: bytes) -> bool:
             return True
         nxt = end + _STAMP
         if nxt + 2 < len(head) and head[nxt] in (_V1, _V2):
-            nend = nxt + _packet_length(head, nxt)
+            nend = nxt + packet_length(head, nxt)
             if nend > len(head) or _decode(mav, head[nxt:nend]) is not None:
                 return True
     return False

@@ -6,9 +6,9 @@ several vehicles on one port each get their own alerts); `udpout:HOST:PORT` send
 
 Whatever arrives is untrusted: datagrams of any size (including empty and 64 KiB), garbage,
 truncated or badly checksummed packets and unknown message ids are counted and dropped, never
-raised. A datagram holds whole packets (MAVLink over UDP), so each datagram is parsed afresh: a
-torn or garbage tail cannot swallow the next datagram's packets. Each sender address has its own
-parser (and so its own sequence and, later, signing state).
+raised. A datagram holds whole packets (MAVLink over UDP): each is framed by its header's length
+and decoded whole, so a torn or garbage tail cannot swallow the next datagram's packets. Each
+sender address has its own decoder (and so its own signing state).
 """
 
 from __future__ import annotations
@@ -24,9 +24,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quadfdi.sim.errors import QuadfdiError
 
-from .sources import Message
+from .signing import Signer
+from .sources import Message, decode_packet, packet_length
 
 MAX_DATAGRAM = 65535
+_MARKERS = (0xFD, 0xFE)  # MAVLink 2 and 1 start bytes
+#: Socket receive buffer asked for (bytes); the kernel may cap it (net.core.rmem_max).
+RECEIVE_BUFFER = 8 << 20
 #: Parsers kept for this many sender addresses (least recently heard dropped first), so a flood
 #: of spoofed source addresses cannot grow memory without bound.
 MAX_PEERS = 1024
@@ -69,14 +73,16 @@ class LinkStats:
     messages: int = 0
     bad: int = 0  # packets that failed to decode (bad CRC, truncated, unknown message id, garbage)
     empty: int = 0
+    unsigned: int = 0  # refused for a missing or bad signature (with a signing key)
     send_errors: int = 0
 
 
 class UdpLink:
     """A UDP socket speaking MAVLink: `receive` yields decoded messages, `send` answers a vehicle."""
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, signer: Signer | None = None, require_signed: bool = False) -> None:
         self.endpoint = Endpoint.parse(url)
+        self.signer, self.require_signed = signer, require_signed
         family = socket.AF_INET6 if ":" in self.endpoint.host else socket.AF_INET
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         self.stats = LinkStats()
@@ -92,6 +98,10 @@ class UdpLink:
             self.sock.close()
             raise LinkError(f"{self.endpoint}: cannot open: {exc.strerror or exc}") from None
         self.sock.setblocking(False)
+        try:  # room for bursts (a flood, 64 KiB datagrams) while a tick is being computed
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+        except OSError:
+            pass  # the kernel's default buffer then
 
     @property
     def address(self) -> tuple:
@@ -103,6 +113,8 @@ class UdpLink:
         if mav is None:
             mav = self._parsers[addr] = mavlink.MAVLink(None)
             mav.robust_parsing = True
+            if self.signer is not None:
+                self.signer.verify(mav, self.require_signed)
             if len(self._parsers) > MAX_PEERS:
                 self._parsers.popitem(last=False)
         else:
@@ -110,21 +122,39 @@ class UdpLink:
         return mav
 
     def _decode(self, data: bytes, addr: tuple) -> list:
+        """The messages of one datagram: packets framed by their header's length and decoded whole;
+        anything else (garbage, a torn tail, a bad CRC or signature, an unknown id) is counted."""
         mav = self._parser(addr)
-        mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
-        try:
-            msgs = mav.parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 - pymavlink raises assorted errors on hostile input
-            self.stats.bad += 1
-            self._parsers.pop(addr, None)  # its buffer may hold the rest of a bad packet
-            return []
-        good = []
-        for msg in msgs:
-            kind = msg.get_type()
-            if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
+        good, i, n = [], 0, len(data)
+        while i < n:
+            if data[i] not in _MARKERS:
+                while i < n and data[i] not in _MARKERS:
+                    i += 1
+                self.stats.bad += 1  # one run of garbage
+                continue
+            length = packet_length(data, i) if n - i >= 3 else 0
+            if length == 0 or i + length > n:
+                self.stats.bad += 1  # a torn packet: the rest of the datagram is unusable
+                break
+            try:
+                msg = decode_packet(mav, data[i:i + length])
+            except mavlink.MAVError as exc:
+                if "signature" in str(exc).lower():
+                    self.stats.unsigned += 1
+                    i += length
+                else:
+                    self.stats.bad += 1
+                    i += 1  # resynchronise on the next start marker
+                continue
+            except Exception:  # noqa: BLE001 - pymavlink raises assorted errors on hostile input
+                self.stats.bad += 1
+                i += 1
+                continue
+            if msg.get_type().startswith("UNKNOWN_"):
                 self.stats.bad += 1
             else:
                 good.append(msg)
+            i += length
         return good
 
     def receive(self, timeout: float) -> list[Message]:

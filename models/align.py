@@ -109,6 +109,11 @@ class _Held:
         self.value = value
         self.since = math.nan
 
+    def held_over(self, t: float, stale_s: float) -> bool:
+        """At tick time t the value is still used although none arrived since the last tick (a lost
+        message); once stale it is missing instead."""
+        return self.value is not None and self.since == self.since and t - self.since <= stale_s
+
     def take(self, t: float, stale_s: float, missing: Any) -> Any:
         """The value at tick time t, or `missing` when there is none or it is stale."""
         if self.value is None:
@@ -241,6 +246,7 @@ class Aligner:
         reset, v.reset = v.reset, False
         s.ticks += 1
         s.resets += reset
+        held = v.alt.held_over(t, stale) or v.u.held_over(t, stale) or v.accel.held_over(t, stale)
         return (
             t,
             np.array((v.alt.take(t, stale, math.nan), roll, pitch, yaw)),
@@ -248,6 +254,7 @@ class Aligner:
             np.array(v.accel.take(t, stale, _NAN3)),
             np.array(v.u.take(t, stale, _NAN4)),
             reset,
+            held,
         )
 
     @staticmethod

@@ -4,14 +4,13 @@ Rule (`DecisionRule`), per fault class c (``"z"``, ``"roll"``, ``"pitch"``, ``"y
 
 * Evidence for c on a tick: c is not latched, c is the most probable class among the classes
   that are not latched (``"none"`` is never latched, so it always competes), and
-  ``p(c) >= p_detect``. For ``p_detect > 0.5`` the argmax condition is implied (softmax outputs
-  sum to 1, so at most one class can exceed 0.5) and this is simply a per-class counter; for a
-  lower threshold it stops two classes from collecting evidence on the same tick. Excluding
-  latched classes lets a second fault be declared while the first one stays latched: the
-  second class's own probability is its evidence.
-* Detection: evidence on at least ``k_of`` of the last ``n_window`` ticks (for z, the noisiest
-  channel, ``z_k_of`` of ``z_n_window``: it has no rate sensor, its kinematic residual integrates
-  the accelerometer twice, and hard vertical manoeuvres leave short spikes in it). The fault is then
+  ``p(c) >= p_detect`` (for z ``z_p_detect``, default 0.7: the altitude has no rate sensor and
+  its classifier output is the least sharp; the held-out development suite measured that 0.7
+  finds small altitude faults without a false alarm more than the angles' 0.9 does).
+  Excluding latched classes lets a second fault be declared while the first one stays latched:
+  the second class's own probability is its evidence.
+* Detection: evidence on at least ``k_of`` of the last ``n_window`` ticks (default 5 of 6; z has
+  its own ``z_k_of`` of ``z_n_window``, also 5 of 6 by default). The fault is then
   latched and one ``fault_detected`` event is emitted with confidence = mean p(c) over the
   evidence ticks in the window. A latched class collects no further detection evidence, so it
   is never re-declared while latched.
@@ -111,8 +110,9 @@ class DecisionRule:
     p_detect: float = 0.9
     k_of: int = 5
     n_window: int = 6
-    z_k_of: int = 8
-    z_n_window: int = 10
+    z_k_of: int = 5
+    z_n_window: int = 6
+    z_p_detect: float = 0.7
     p_clear: float = 0.2
     clear_k: int = 100
     clear_n: int = 100
@@ -135,16 +135,16 @@ class DecisionRule:
             raise RuleError(f"decision rule: z_k_of ({self.z_k_of}) exceeds z_n_window ({self.z_n_window})")
         if self.clear_k > self.clear_n:
             raise RuleError(f"decision rule: clear_k ({self.clear_k}) exceeds clear_n ({self.clear_n})")
-        for name in ("p_detect", "p_clear", "p_second"):
+        for name in ("p_detect", "z_p_detect", "p_clear", "p_second"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 < v <= 1.0:
                 raise RuleError(f"decision rule: {name} must be a probability in (0, 1], not {v!r}")
         if self.p_second < self.p_detect:
             raise RuleError(f"decision rule: p_second ({self.p_second}) is below p_detect ({self.p_detect})")
-        if self.p_clear > self.p_detect:
+        if self.p_clear > min(self.p_detect, self.z_p_detect):
             raise RuleError(
-                f"decision rule: p_clear ({self.p_clear}) exceeds p_detect ({self.p_detect}); a tick would both "
-                "detect and clear"
+                f"decision rule: p_clear ({self.p_clear}) exceeds p_detect ({self.p_detect}) or z_p_detect "
+                f"({self.z_p_detect}); a tick would both detect and clear"
             )
 
 
@@ -226,7 +226,8 @@ class Decider:
                 if not latched[c] and p[c] > bp:
                     best, bp = c, p[c]
             second = True in latched[1:] or self._since <= rule.second_window
-            if bp < (rule.p_second if second and best != self._last else rule.p_detect):
+            threshold = rule.z_p_detect if best == 1 else rule.p_detect
+            if bp < (rule.p_second if second and best != self._last else threshold):
                 best = 0
         for c in range(1, _N):
             if not latched[c]:

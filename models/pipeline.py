@@ -3,7 +3,8 @@
     Aligner (per sysid ticks) -> ResidualGenerator (HW + kinematic residuals) -> MLP -> Decider
 
 Replay, evaluation and the live daemon all drive this class; none of them has its own copy of
-the logic. Ticks are taken at the model's rate: faster streams are decimated, and a vehicle whose
+the logic. Ticks are taken at the model's rate: faster streams are decimated (their interval means of
+inputs, gyro and accelerometer averaged over the model's interval), and a vehicle whose
 ticks come slower than the model's rate, or without control inputs, gets no classification at
 all (it is reported as "model does not apply", never as a fault).
 """
@@ -40,11 +41,13 @@ class VehicleState:
     slow: int = 0  # ticks that came after one or more missing ticks
     no_inputs: int = 0  # ticks without control inputs
     filled: int = 0  # missing ticks filled in by interpolation
+    held: int = 0  # ticks dropped (then filled in) because an altitude, input or IMU message was lost
     gappy: float = 0.0  # running share of ticks that came after a gap
     previous: Tick | None = None  # the latest tick taken
     residual: np.ndarray | None = None  # latest shortest-horizon residuals (z, roll, pitch, yaw)
     proba: np.ndarray | None = None  # latest class probabilities
     events: list[Event] = field(default_factory=list)
+    pending: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None  # ticks skipped by decimation: sums
 
     @property
     def last_t(self) -> float | None:
@@ -62,6 +65,22 @@ class VehicleState:
         if self.classified == 0:
             return "never enough clean history to classify"
         return None
+
+
+def _accumulate(pending: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None,
+                tick: Tick) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """Add a tick's interval means (inputs, gyro, accelerometer) to the running sums."""
+    if pending is None:
+        return 1, tick.u.copy(), tick.gyro.copy(), tick.accel.copy()
+    n, u, gyro, accel = pending
+    return n + 1, u + tick.u, gyro + tick.gyro, accel + tick.accel
+
+
+def _interval_mean(pending: tuple[int, np.ndarray, np.ndarray, np.ndarray], tick: Tick) -> Tick:
+    """The tick with the means over the model interval of the inputs, gyro and accelerometer: a
+    50 Hz stream's samples are 20 ms means, the model's ticks 100 ms ones (NaN where any is missing)."""
+    n, u, gyro, accel = pending
+    return Tick(tick.sysid, tick.t, tick.y, gyro / n, accel / n, u / n, tick.reset, tick.held)
 
 
 #: Called after every tick taken at the model rate with the vehicle's state (residual, proba, ...).
@@ -111,8 +130,19 @@ class Pipeline:
         if state is None:
             state = self.vehicles[tick.sysid] = VehicleState(ResidualGenerator(self.model),
                                                              Decider(self.rule, tick.sysid))
+        if tick.reset:
+            state.pending = None
         if state.last_t is not None and not tick.reset and tick.t - state.last_t < 0.9 * self.period:
+            state.pending = _accumulate(state.pending, tick)
             return []
+        if tick.held and not tick.reset and state.last_t is not None:
+            # a lost ALTITUDE, input or IMU message: a held-over value would read as a step in the
+            # residuals, so the tick counts as lost and is filled in from its neighbours
+            state.held += 1
+            return []
+        if state.pending is not None:  # faster than the model rate: the tick gets its interval's means
+            tick = _interval_mean(_accumulate(state.pending, tick), tick)
+            state.pending = None
         missing = 0 if state.last_t is None else round((tick.t - state.last_t) / self.period) - 1
         # a stream that is USUALLY slower than the model's rate is not filled in: it does not apply
         state.gappy = 0.9 * state.gappy + 0.1 * (missing > 0)

@@ -69,6 +69,11 @@ GYRO_HORIZONS = (Horizon(0.5, 0.5, 0.3), Horizon(1.0, 1.5, 0.8), Horizon(1.0, 3.
 ACCEL_HORIZONS = (Horizon(3.0, 0.2, 0.2), Horizon(5.0, 1.0, 1.0), Horizon(5.0, 2.0, 1.5))
 N_HW, N_GYRO, N_ACCEL = len(HW_HORIZONS), len(GYRO_HORIZONS), len(ACCEL_HORIZONS)
 NOISE_S, STUCK_S = 2.0, 1.0
+#: An interval whose acceleration may have moved the vehicle this much (m) more or less than its
+#: mean says is an impulsive one: the accelerometer windows fit a position step there (or, after
+#: the fit window, discount its bound).
+STEP_TOL_M = 0.002
+MAX_STEPS = 6
 COLUMNS_ARR = np.asarray(COLUMNS, np.int64)
 #: Activity and noise levels are reported as log10(LOG_FLOOR + RMS): they span decades, and a
 #: manoeuvre or a noise fault far beyond training should not drive the classifier's tanh units
@@ -220,6 +225,66 @@ def window_residual(y, v, x, c0, c1, a, b, c, k, nfit, h, m, na, bias, out_x, ou
 
 
 @kernel
+def accel_residual(y, up, k, nfit, h, m, bias, dt, gram, rhs, coef, steps):
+    """Mean over ticks k-m+1..k of z minus its doubly integrated vertical acceleration, after a window
+    fit over s..k-h (s = k-h-nfit) of the initial level and rate, a constant acceleration bias (with
+    `bias`) and a position step at each impulsive tick of the fit window. The IMU reports interval
+    means, so where the acceleration changes sharply within an interval the position change is
+    uncertain by up to dt^2/8 times that change, and the doubly integrated accelerometer then carries
+    a step that a faulty altimeter would also make. Steps in the fit window are fitted away; the
+    bounds of those after it (and of any beyond MAX_STEPS) are taken off the residual's magnitude,
+    so what remains is what no such step can explain."""
+    s = k - h - nfit
+    n = h + nfit + 1
+    n_steps = 0
+    unexplained = 0.0
+    for i in range(1, n):
+        kk = s + i
+        jump = abs(up[kk] - up[kk - 1])
+        if kk < k:
+            jump = max(jump, abs(up[kk + 1] - up[kk]))
+        bound = 0.125 * dt * dt * jump
+        if bound > STEP_TOL_M:
+            if i > nfit or n_steps == MAX_STEPS:
+                unexplained += bound
+            else:
+                steps[n_steps] = i
+                n_steps += 1
+    nb = 2 + bias + n_steps
+    for p in range(nb):
+        rhs[p] = 0.0
+        for q in range(nb):
+            gram[p, q] = 0.0
+    col = np.empty(nb)
+    forced, prev, prev2 = 0.0, 0.0, 0.0  # doubly integrated acceleration from zero initial values
+    total = 0.0
+    for i in range(n):
+        kk = s + i
+        forced = 2.0 * prev - prev2 + 0.5 * dt * dt * (up[kk] + up[kk - 1])
+        prev2, prev = prev, forced
+        col[0], col[1] = 1.0, float(i)
+        if bias:
+            col[2] = 0.5 * (i + 1) * (i + 2)  # response to a unit constant disturbance
+        for q in range(n_steps):
+            col[2 + bias + q] = 1.0 if i >= steps[q] else 0.0
+        if i <= nfit:
+            d = y[kk] - forced
+            for p in range(nb):
+                rhs[p] += col[p] * d
+                for q in range(nb):
+                    gram[p, q] += col[p] * col[q]
+            if i == nfit:
+                _solve(gram, rhs, nb, coef)
+        elif i >= n - m:
+            pred = forced
+            for p in range(nb):
+                pred += coef[p] * col[p]
+            total += y[kk] - pred
+    r = total / m
+    return math.copysign(max(0.0, abs(r) - unexplained), r)
+
+
+@kernel
 def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, dt, n_noise, n_stuck, out):
     """All N_FEATURES at tick k from the histories (rows <= k); the caller guarantees the history."""
     rows = 0
@@ -229,7 +294,6 @@ def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, dt, n_noise
     gram, rhs, coef = np.empty((3, 3)), np.empty(3), np.empty(3)
     ones = np.zeros((3, 2))  # angle_k - angle_{k-1} = T * mean Euler rate of interval k
     ones[:, 0] = dt
-    acc_b = np.full((1, 2), 0.5 * dt * dt)
     i = 0
     for hz in range(N_HW):
         nfit, h, m = specs[hz, 0], specs[hz, 1], specs[hz, 2]
@@ -244,11 +308,12 @@ def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, dt, n_noise
             out[i] = window_residual(y[:, j + 1], y[:, j + 1], rates, j, j + 1, 0.0, ones, 0.0, k, nfit, h, m, 1,
                                      bias, out_x[0], out_v[0], False, work, gram, rhs, coef)
             i += 1
-    up2 = up.reshape(up.size, 1)
+    big_gram, big_rhs, big_coef = np.empty((3 + MAX_STEPS, 3 + MAX_STEPS)), np.empty(3 + MAX_STEPS), \
+        np.empty(3 + MAX_STEPS)
+    steps = np.empty(MAX_STEPS, np.int64)
     for hz in range(N_HW + N_GYRO, N_HW + N_GYRO + N_ACCEL):
-        nfit, h, m, bias = specs[hz, 0], specs[hz, 1], specs[hz, 2], specs[hz, 3] == 1
-        out[i] = window_residual(y[:, 0], y[:, 0], up2, 0, 1, 1.0, acc_b, 0.0, k, nfit, h, m, 2, bias,
-                                 out_x[0], out_v[0], False, work, gram, rhs, coef)
+        nfit, h, m, bias = specs[hz, 0], specs[hz, 1], specs[hz, 2], specs[hz, 3]
+        out[i] = accel_residual(y[:, 0], up, k, nfit, h, m, bias, dt, big_gram, big_rhs, big_coef, steps)
         i += 1
     # activity: RMS over the stuck window of the change of vertical acceleration and of the gyro
     # rates (kinematic residuals are least exact in hard manoeuvres; this tells the classifier when)

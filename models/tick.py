@@ -23,3 +23,4 @@ class Tick:
     accel: np.ndarray  # (3,) specific force, FRD body (m/s^2); NaN where the vehicle sends no IMU
     u: np.ndarray  # (4,) u_z (N), u_phi, u_theta, u_psi (N m); NaN where no control stream
     reset: bool = False  # first tick after a start, gap or reboot: model state must restart here
+    held: bool = False  # the altitude, inputs or IMU did not arrive since the previous tick (lost): held over

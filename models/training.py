@@ -35,6 +35,7 @@ from .residuals import FEATURES, ModelArrays, flight_features
 #: Classifier inputs of the product's default model and of the paper's baseline.
 DEFAULT_FEATURES = FEATURES
 BASELINE_FEATURES = FEATURES[:4]
+_ACCEL = [i for i, f in enumerate(FEATURES) if f.startswith("accel")]
 Progress = Callable[[str], None]
 #: The classifier trains on every 3rd tick: neighbouring ticks share most of their history windows,
 #: so this keeps the information at a third of the L-BFGS cost.
@@ -72,6 +73,8 @@ def _flight_rows(job: tuple[ModelArrays, FlightSpec]) -> tuple[np.ndarray, np.nd
     flight = Flight.from_log(log)
     feats = flight_features(model, flight)
     y, w = labels(spec, flight, log.y_true)
+    if spec.sensor == "z":  # an altitude fault is not taught where every accelerometer window is blind
+        w[np.all(feats[:, _ACCEL] == 0.0, axis=1)] = 0.0
     ok = np.all(np.isfinite(feats), axis=1)
     keep = np.flatnonzero(ok)[::TICK_STRIDE]
     return feats[keep].astype(np.float32), y[keep], w[keep]

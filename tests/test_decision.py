@@ -15,9 +15,10 @@ NONE = np.array([0.96, 0.01, 0.01, 0.01, 0.01])
 
 
 #: Short clearing and no hold-off: the windows these tests step through by hand.
-SHORT = DecisionRule(clear_k=20, clear_n=20, holdoff=0, z_k_of=5, z_n_window=6)
-#: The default rule with z under the same persistence as the angles (most tests use class z).
-SAME = DecisionRule(z_k_of=5, z_n_window=6)
+SHORT = DecisionRule(clear_k=20, clear_n=20, holdoff=0, z_k_of=5, z_n_window=6, z_p_detect=0.9)
+#: The default rule with z under the same threshold and persistence as the angles (most tests use class z).
+SAME = DecisionRule(z_k_of=5, z_n_window=6, z_p_detect=0.9)
+
 
 def fault(cls: int, p: float) -> np.ndarray:
     """A probability row with ``p`` on class ``cls`` and the rest spread over the others."""
@@ -52,6 +53,13 @@ def test_five_of_six_fires_once_at_the_fifth_evidence_tick():
 
 def test_below_threshold_probability_is_not_evidence():
     rows = [fault(1, 0.95)] * 4 + [fault(1, 0.89)] * 10
+    assert feed(Decider(SAME), rows) == []
+
+
+def test_z_has_its_own_threshold():
+    rows = [fault(1, 0.75)] * 5
+    assert [(i, e.fault) for i, e in feed(Decider(DecisionRule()), rows)] == [(4, "z")]  # default z_p_detect 0.7
+    assert feed(Decider(DecisionRule()), [fault(2, 0.75)] * 5) == []  # an angle still needs 0.9
     assert feed(Decider(SAME), rows) == []
 
 
@@ -227,7 +235,9 @@ def test_a_second_fault_needs_stronger_evidence_while_one_is_latched():
     assert [(i, e.fault) for i, e in feed(Decider(SHORT), rows)] == [(4, "z")]  # 0.95 < p_second
 
 
-def test_z_needs_its_own_longer_persistence_by_default():
+def test_z_can_have_its_own_longer_persistence():
     rows = [fault(1, 0.99)] * 7 + [NONE] + [fault(1, 0.99)] * 2
-    assert [(i, e.fault) for i, e in feed(Decider(), rows)] == [(8, "z")]  # the 8th of the last 9
+    rule = DecisionRule(z_k_of=8, z_n_window=10)
+    assert [(i, e.fault) for i, e in feed(Decider(rule), rows)] == [(8, "z")]  # the 8th of the last 9
+    assert [(i, e.fault) for i, e in feed(Decider(), rows)] == [(4, "z")]  # default: 5 of 6, as the angles
     assert [(i, e.fault) for i, e in feed(Decider(), [fault(2, 0.99)] * 5)] == [(4, "roll")]

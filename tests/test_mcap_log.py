@@ -30,6 +30,7 @@ from quadfdi.daemon.mcap_log import (
     STATE_TOPIC,
     LogLevel,
     McapLog,
+    RotatingLog,
     log_level,
     mcap_topics,
     read_mcap,
@@ -354,3 +355,35 @@ def test_disk_full_stops_the_log_not_the_caller(tmp_path: Path) -> None:
     log.mavlink(START, msg, 0.01)
     assert log.messages_written == written  # stopped for good
     assert len(list(read_mcap(path))) == flushed  # what reached the file before still reads
+
+
+def test_rotation_by_size_and_by_time(tmp_path: Path) -> None:
+    now = [0.0]
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    parser = mavlink.MAVLink(None)
+    packets = [parser.parse_buffer(mavlink.MAVLink_attitude_message(i, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav))[0]
+               for i in range(3000)]
+    by_size = RotatingLog(tmp_path / "size", max_bytes=50_000, chunk_size=8 * 1024, clock=lambda: now[0])
+    for i, msg in enumerate(packets):
+        by_size.mavlink(float(i), msg)
+    by_size.close()
+    assert len(by_size.files) >= 3 and all(p.exists() for p in by_size.files)
+    read = [bytes(m.data) for p in by_size.files for ch, m in read_mcap(p) if ch.topic == "/mavlink/raw"]
+    assert read == [bytes(m.get_msgbuf()) for m in packets]  # nothing lost at the seams
+    by_time = RotatingLog(tmp_path / "time", max_s=60.0, clock=lambda: now[0])
+    for i, msg in enumerate(packets[:300]):
+        now[0] = i * 1.0  # 300 s
+        by_time.mavlink(float(i), msg)
+    by_time.close()
+    assert len(by_time.files) == 5
+
+
+def test_a_symlink_at_the_log_path_is_not_followed(tmp_path: Path) -> None:
+    target = tmp_path / "precious.txt"
+    target.write_text("keep me")
+    (tmp_path / "run.mcap").symlink_to(target)
+    errors: list[str] = []
+    log = McapLog(tmp_path / "run.mcap", on_error=errors.append)
+    log.close()
+    assert target.read_text() == "keep me"
+    assert len(errors) == 1 and "run.mcap" in errors[0]

@@ -16,6 +16,7 @@ from quadfdi.daemon.monitor import Monitor, replay, vehicle_time
 from quadfdi.daemon.sources import TlogSource
 from quadfdi.models.bundle import Bundle
 from quadfdi.sim.run import simulate
+from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
 from quadfdi.sim.stream import write_tlog
 
 
@@ -77,3 +78,26 @@ def test_vehicle_time_reads_boot_clocks_only() -> None:
     boot.time_boot_ms = 1500
     unix.time_usec = 1_700_000_000_000_000  # Unix time, not a boot clock
     assert vehicle_time(boot) == 1.5 and vehicle_time(unix) is None and vehicle_time(none) is None
+
+
+def test_a_vehicle_that_stops_sending_inputs_gets_one_warning_and_no_fault(tmp_path: Path) -> None:
+    path = tmp_path / "free.tlog"
+    write_tlog(simulate(Scenario.from_dict({"duration_s": 40.0, "rate_hz": 10, "seed": 7,
+                                            "reference": QUICK_REFERENCES["sines"],
+                                            "noise_std": {"z": 0.01, "roll": 0.003, "pitch": 0.003, "yaw": 0.003}})),
+               path)
+    said: list[tuple[int, int, str]] = []
+    alerter = Alerter(lambda data, sysid: None)
+    say = alerter.say
+    alerter.say = lambda sysid, severity, text, now: said.append((sysid, int(severity), text)) or say(
+        sysid, severity, text, now)
+    mon = Monitor(Bundle.load(), alerter=alerter)
+    events, flight_s = [], 0.0
+    for item in TlogSource(path):
+        if item.msg.get_type() == "ATTITUDE":
+            flight_s = item.msg.time_boot_ms * 1e-3
+        if item.msg.get_type() == "ACTUATOR_CONTROL_TARGET" and 15.0 <= flight_s < 30.0:
+            continue  # the control stream stops for 15 s, then comes back
+        events += mon.handle(item)
+    assert said == [(1, 4, "FDI: inputs stale")] and events == []
+    assert mon.pipeline.vehicles[1].classified > 0
