@@ -324,7 +324,8 @@ _FLAG_KWARGS: dict[str, dict[str, Any]] = {
     "reply": {}, "mcap": {"metavar": "PATH"},
     "mcap_max_mb": {"type": float}, "mcap_max_h": {"type": float}, "model": {"metavar": "DIR"},
     "events": {"metavar": "FILE"}, "repeat_s": {"type": float}, "residual_hz": {"type": float},
-    "altitude": {"metavar": "SOURCE"}, "inputs": {"metavar": "SOURCE"}, "signing_key": {"metavar": "FILE"},
+    "altitude": {"metavar": "SOURCE"}, "inputs": {"metavar": "SOURCE"}, "frame": {"metavar": "LAYOUT"},
+    "signing_key": {"metavar": "FILE"},
     "require_signed": {}, "state_dir": {"metavar": "DIR"}, "gap_s": {"type": float},
     "stale_s": {"type": float},
 }
@@ -372,8 +373,7 @@ def daemon(config_path: Path | None, **flags: Any) -> None:
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
 
     def ready(link: Any) -> None:
-        host, port = link.address[:2]
-        click.echo(f"daemon: model loaded, listening on {link.endpoint.mode}:{host}:{port}"
+        click.echo(f"daemon: model loaded, listening on {link.describe()}"
                    + (f", alerts also to {', '.join(cfg.alerts)}" if cfg.alerts else ""), err=True)
 
     try:
@@ -427,8 +427,9 @@ def config_check(file: Path) -> None:
               help="Print the summary as JSON on stdout (the events then need --events).")
 def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_path: str | None,
            as_json: bool) -> None:
-    """Run the detection pipeline on a recorded flight (.tlog, or .mcap with /mavlink/raw) as fast
-    as the CPU goes; events go out as JSON lines, a summary goes to stderr.
+    """Run the detection pipeline on a recorded flight (.tlog, or .mcap with /mavlink/raw; a scenario
+    .json is flown by the simulator in-process) as fast as the CPU goes; events go out as JSON lines,
+    a summary goes to stderr.
 
     \b
     Examples:

@@ -20,7 +20,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
-from quadfdi.models.align import AltitudeSource, InputSource
+from quadfdi.models.align import AltitudeSource, Frame, InputSource
 from quadfdi.sim.errors import QuadfdiError
 
 DEFAULT_CONFIG = Path("/etc/quadfdi/quadfdi.toml")
@@ -56,14 +56,6 @@ def _text(v: Any) -> str:
     return v
 
 
-def _path(v: Any) -> Path | None:
-    if v is None or v == "":
-        return None
-    if not isinstance(v, str | Path):
-        raise ValueError("must be a path")
-    return Path(v)
-
-
 def _path_text(v: Any) -> str | None:
     """A path kept as typed: a trailing `/` means "a directory" to the MCAP log."""
     if v is None or v == "":
@@ -71,6 +63,11 @@ def _path_text(v: Any) -> str | None:
     if not isinstance(v, str | Path):
         raise ValueError("must be a path")
     return str(v)
+
+
+def _path(v: Any) -> Path | None:
+    text = _path_text(v)
+    return None if text is None else Path(text)
 
 
 def _texts(v: Any) -> tuple[str, ...]:
@@ -115,7 +112,8 @@ def _choice(enum: type[StrEnum]) -> Callable[[Any], StrEnum]:
 OPTIONS: tuple[Option, ...] = (
     Option("listen", "udpin:0.0.0.0:14550", _text,
            "Where telemetry arrives: udpin:HOST:PORT (0.0.0.0:14550 is the MAVLink convention: every "
-           "interface; use 127.0.0.1 to accept only this machine) or udpout:HOST:PORT."),
+           "interface; use 127.0.0.1 to accept only this machine), udpout:HOST:PORT, or any other pymavlink "
+           "connection string (tcp:HOST:PORT, a serial device /dev/ttyACM0,57600)."),
     Option("alerts", (), _texts, "Extra ground stations for alerts, udpout:HOST:PORT each."),
     Option("reply", True, _flag, "Also send alerts back to where each vehicle's telemetry came from."),
     Option("mcap", None, _path_text, "MCAP log: a file, or a directory for one timestamped file per run."),
@@ -130,6 +128,8 @@ OPTIONS: tuple[Option, ...] = (
     Option("altitude", AltitudeSource.ALTITUDE, _choice(AltitudeSource), "Which message gives the altitude."),
     Option("inputs", InputSource.ACTUATOR_CONTROL_TARGET, _choice(InputSource),
            "Which message gives the control inputs (servo_output_raw: through the quad-X mixer inversion)."),
+    Option("frame", Frame.PLUS, _choice(Frame), "Motor layout of servo_output_raw inputs: plus (this project's "
+           "simulator) or x (ArduPilot QUAD/X motor order)."),
     Option("signing_key", None, _path, "MAVLink 2 signing key file (32 raw bytes, or a passphrase hashed with "
            "SHA-256 as MAVProxy does): everything sent is signed, signed packets received are checked."),
     Option("require_signed", False, _flag, "Drop (count, never process) unsigned or badly signed packets."),
@@ -156,6 +156,7 @@ class DaemonConfig:
     residual_hz: float
     altitude: AltitudeSource
     inputs: InputSource
+    frame: Frame
     signing_key: Path | None
     require_signed: bool
     state_dir: Path | None

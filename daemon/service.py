@@ -25,6 +25,7 @@ from quadfdi.models.decision import Event
 
 from .alerter import Alerter
 from .config import ConfigError, DaemonConfig
+from .mavutil_link import MavutilLink
 from .mcap_log import McapLog, RotatingLog, open_for_writing
 from .monitor import Monitor
 from .sd_notify import Notifier
@@ -49,7 +50,7 @@ class DaemonStats:
 
 
 def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: TextIO | None = None,
-               err: TextIO | None = None, on_ready: Callable[[UdpLink], None] | None = None,
+               err: TextIO | None = None, on_ready: Callable[[Link], None] | None = None,
                notifier: Notifier | None = None) -> DaemonStats:
     """Load the model, bind the link, then monitor until `stop` is set (or Ctrl-C). Under systemd
     (`notifier`, default from the environment) READY=1 follows the model load, kernel compilation
@@ -62,7 +63,7 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
     if cfg.signing_key is not None:
         signer = Signer(load_key(cfg.signing_key), cfg.state_dir or _systemd_state_dir())
     events_out = _open_events(cfg.events) if cfg.events is not None else out
-    link = UdpLink(cfg.listen, signer, cfg.require_signed)
+    link = open_link(cfg.listen, signer, cfg.require_signed)
     senders = [UdpSender(url) for url in cfg.alerts]
 
     def send(data: bytes, sysid: int) -> None:
@@ -80,13 +81,13 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
         events_out.write(event.to_json() + "\n")
         events_out.flush()
 
-    aligner = Aligner(altitude=cfg.altitude, inputs=cfg.inputs, gap_s=cfg.gap_s, stale_s=cfg.stale_s)
+    aligner = Aligner(altitude=cfg.altitude, inputs=cfg.inputs, frame=cfg.frame, gap_s=cfg.gap_s, stale_s=cfg.stale_s)
     alerter = Alerter(send, repeat_s=cfg.repeat_s, residual_hz=cfg.residual_hz, signer=signer)
     monitor = Monitor(bundle, log=log, alerter=alerter, on_event=on_event, aligner=aligner)
     monitor.pipeline.warm_up()
     if on_ready is not None:
         on_ready(link)
-    notifier.ready(f"listening on {link.endpoint}")
+    notifier.ready(f"listening on {link.describe()}")
     status_t, status_ticks = time.monotonic(), 0
     try:
         while not stop.is_set():
@@ -122,6 +123,16 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
         stats.link = vars(link.stats).copy()
         stats.alerts_sent = dict(alerter.sent)
     return stats
+
+
+Link = UdpLink | MavutilLink
+
+
+def open_link(url: str, signer: Signer | None = None, require_signed: bool = False) -> Link:
+    """The link for a connection string: our UDP link for udpin:/udpout:/udp:, pymavlink's for the rest."""
+    if url.split(":", 1)[0] in ("udp", "udpin", "udpout"):
+        return UdpLink(url, signer, require_signed)
+    return MavutilLink(url, signer, require_signed)
 
 
 def _systemd_state_dir() -> Path | None:

@@ -7,10 +7,11 @@ seconds and a decoded pymavlink message. Corrupt packets (BAD_DATA) are skipped,
   one raw MAVLink 1 or 2 packet); resynchronises byte by byte over garbage, stops at a torn tail.
 - McapSource: an MCAP file whose channel `/mavlink/raw` carries raw MAVLink packet bytes; log_time
   (ns) becomes t_recv.
+- SimulatorSource: a scenario flown in-process by the simulator (what `quadfdi sim` would send).
 - MemorySource: a list of messages, for tests.
 
-`open_source(path)` picks the reader by content (MCAP magic, else a tlog whose first records decode)
-and refuses anything else with a DataError that names the file. `flights_from_source` aligns a
+`open_source(path)` picks the reader by content (MCAP magic, else a tlog whose first records decode,
+else a scenario .json) and refuses anything else with a DataError that names the file. `flights_from_source` aligns a
 source into one Flight per vehicle; `controlled_flights` does so for identification, choosing the
 input and altitude messages each vehicle actually sends and refusing a file without control inputs.
 """
@@ -30,6 +31,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from quadfdi.models.align import Aligner, AltitudeSource, InputSource
 from quadfdi.models.errors import DataError
 from quadfdi.models.flight import Flight
+from quadfdi.sim.scenario import Scenario, load_scenario
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 MCAP_TOPIC = "/mavlink/raw"
@@ -57,6 +59,29 @@ class Source(Protocol):
     """Iterating yields the messages in receive order."""
 
     def __iter__(self) -> Iterator[Message]: ...
+
+
+class SimulatorSource:
+    """A scenario flown by the simulator in-process, as the MAVLink messages its telemetry carries
+    (timestamped with flight time): the same bytes `quadfdi sim --tlog` would write."""
+
+    def __init__(self, scenario: Scenario, sysid: int = 1) -> None:
+        self.scenario = scenario
+        self.sysid = sysid
+
+    def __iter__(self) -> Iterator[Message]:
+        from quadfdi.sim.run import simulate
+        from quadfdi.sim.telemetry import flight_packets
+
+        mav = _parser()
+        for packet in flight_packets(simulate(self.scenario), self.sysid):
+            msg = _decode(mav, packet.data)
+            if msg is not None:
+                msg._timestamp = packet.t
+                yield Message(packet.t, msg)
+
+    def __repr__(self) -> str:
+        return f"SimulatorSource({self.scenario.duration_s:g} s, sysid {self.sysid})"
 
 
 class MemorySource:
@@ -249,8 +274,9 @@ def _looks_like_tlog(head: bytes) -> bool:
 
 
 def open_source(path: str | Path) -> Source:
-    """A Source for a .tlog or MCAP file, chosen by its content; DataError (naming the file, one line)
-    for a file that is missing, unreadable, empty or not a MAVLink log."""
+    """A Source for a .tlog or MCAP file, chosen by its content, or for a simulator scenario (.json,
+    flown in-process); DataError (naming the file, one line) for a file that is missing, unreadable,
+    empty or neither."""
     path = Path(path)
     try:
         with open(path, "rb") as fh:
@@ -276,6 +302,8 @@ def open_source(path: str | Path) -> Source:
         raise DataError(f"{path}: not an MCAP file (no MCAP magic at the start)")
     if _looks_like_tlog(head):
         return TlogSource(path)
+    if path.suffix.lower() == ".json" and _is_text(head):
+        return SimulatorSource(load_scenario(path))  # a scenario file: fly it in-process
     kind = "text" if _is_text(head) else "binary data"
     raise DataError(f"{path}: not a MAVLink log ({kind} without MAVLink packets; expected a .tlog or .mcap file)")
 

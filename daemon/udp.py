@@ -108,6 +108,13 @@ class UdpLink:
         """The local (host, port) the socket is bound to."""
         return self.sock.getsockname()
 
+    def describe(self) -> str:
+        """`udpin:HOST:PORT` with the port actually bound, or `udpout:HOST:PORT`."""
+        if self.endpoint.mode == "udpout":
+            return str(self.endpoint)
+        host, port = self.address[:2]
+        return f"udpin:{host}:{port}"
+
     def _parser(self, addr: tuple) -> mavlink.MAVLink:
         mav = self._parsers.get(addr)
         if mav is None:

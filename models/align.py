@@ -65,7 +65,23 @@ class InputSource(StrEnum):
     """Which message gives the control inputs (u_z, u_phi, u_theta, u_psi)."""
 
     ACTUATOR_CONTROL_TARGET = "actuator_control_target"  # group 0, this project's SI convention
-    SERVO_OUTPUT_RAW = "servo_output_raw"  # motor PWM, inverted through the plant's mixer
+    SERVO_OUTPUT_RAW = "servo_output_raw"  # motor PWM, inverted through the frame's mixer
+
+
+class Frame(StrEnum):
+    """The motor layout SERVO_OUTPUT_RAW's servo1..4 follow (for InputSource.SERVO_OUTPUT_RAW).
+
+    PLUS: this project's simulator (quadfdi.sim.plant): motor 1 front, 2 rear, 3 left, 4 right;
+          U_phi = l b (O3^2 - O4^2), U_theta = l b (O1^2 - O2^2), U_psi = d (O1^2 + O2^2 - O3^2 - O4^2).
+    X:    ArduPilot's QUAD/X: motor 1 front right and 2 rear left spin counter-clockwise, 3 front left
+          and 4 rear right clockwise; arms at 45 degrees, so the lever is l / sqrt(2):
+          U_phi = l/sqrt(2) b (O2^2 + O3^2 - O1^2 - O4^2) (left side up: roll right),
+          U_theta = l/sqrt(2) b (O1^2 + O3^2 - O2^2 - O4^2) (front up: pitch up),
+          U_psi = d (O1^2 + O2^2 - O3^2 - O4^2) (counter-clockwise rotors turn the body clockwise:
+          yaw right)."""
+
+    PLUS = "plus"
+    X = "x"
 
 
 @dataclass
@@ -166,6 +182,7 @@ class Aligner:
         altitude: AltitudeSource = AltitudeSource.ALTITUDE,
         inputs: InputSource = InputSource.ACTUATOR_CONTROL_TARGET,
         params: QuadParams | None = None,
+        frame: Frame = Frame.PLUS,
         stale_s: float = 1.0,
         gap_s: float = 1.0,
         reboot_s: float = 5.0,
@@ -177,6 +194,7 @@ class Aligner:
         self.stale_s, self.gap_s = stale_s, gap_s
         self._reboot_ms, self._boot_ms = reboot_s * 1000.0, boot_s * 1000.0
         self._params = params or QuadParams()
+        self._frame = Frame(frame)
         self._vehicles: dict[int, _Vehicle] = {}
         alt_type, alt_read = _ALTITUDE_FIELDS[AltitudeSource(altitude)]
         self._handlers = {
@@ -290,9 +308,8 @@ class Aligner:
         self._input(v, (c[3], c[0], c[1], c[2]))
 
     def _servo_output_raw(self, v: _Vehicle, m: Any) -> None:
-        """Motor PWM -> inputs, inverting the plant's mixer (quadfdi.sim.plant: motor 1 front, 2 rear,
-        3 left, 4 right): Omega_i = (pwm_i - 1000) / 1000 * Omega_max, F_i = b Omega_i^2, then
-        U_z = sum F_i, U_phi = l (F3 - F4), U_theta = l (F1 - F2), U_psi = d (O1^2 + O2^2 - O3^2 - O4^2)."""
+        """Motor PWM -> inputs, inverting the frame's mixer (see Frame): Omega_i = (pwm_i - 1000) / 1000 *
+        Omega_max, F_i = b Omega_i^2, U_z = sum F_i, and the moments of the motor layout."""
         if m.port != 0:
             return
         pwms = (m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw)
@@ -302,7 +319,12 @@ class Aligner:
         per_us = self._params.omega_max * 1e-3  # rad/s per us above 1000 us
         s1, s2, s3, s4 = ((per_us * min(max(x - 1000, 0), 1000)) ** 2 for x in pwms)  # Omega_i^2
         b, d, arm = self._params.b, self._params.d, self._params.arm
-        self._input(v, (b * (s1 + s2 + s3 + s4), arm * b * (s3 - s4), arm * b * (s1 - s2), d * (s1 + s2 - s3 - s4)))
+        if self._frame is Frame.PLUS:
+            roll, pitch = arm * b * (s3 - s4), arm * b * (s1 - s2)
+        else:
+            lever = arm * b / math.sqrt(2.0)
+            roll, pitch = lever * (s2 + s3 - s1 - s4), lever * (s1 + s3 - s2 - s4)
+        self._input(v, (b * (s1 + s2 + s3 + s4), roll, pitch, d * (s1 + s2 - s3 - s4)))
 
     @staticmethod
     def _input(v: _Vehicle, u: tuple) -> None:

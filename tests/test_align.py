@@ -10,7 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from conftest import scenario
-from quadfdi.models.align import Aligner, AltitudeSource, InputSource
+from quadfdi.models.align import Aligner, AltitudeSource, Frame, InputSource
 from quadfdi.sim.plant import QuadParams
 from quadfdi.sim.run import FlightLog, simulate
 from quadfdi.sim.telemetry import flight_packets, wrap_angle
@@ -322,3 +322,23 @@ def test_yaw_unwrapping_follows_the_shortest_turn() -> None:
     np.testing.assert_allclose(np.vectorize(wrap_angle)(unwrapped), np.vectorize(wrap_angle)(yaws), atol=1e-6)
     np.testing.assert_allclose(np.diff(unwrapped), [2 * math.pi - 6.0, 6.1 - 2 * math.pi, 2 * math.pi - 6.2, 1.1],
                                atol=1e-6)
+
+
+@pytest.mark.parametrize(("pwm", "signs"), [
+    ((1500, 1600, 1600, 1500), (1, 0, 0)),  # left motors (2 rear-left, 3 front-left) faster: roll right
+    ((1600, 1500, 1600, 1500), (0, 1, 0)),  # front motors (1, 3) faster: pitch up
+    ((1600, 1600, 1500, 1500), (0, 0, 1)),  # counter-clockwise motors (1, 2) faster: yaw right
+])
+def test_servo_output_raw_of_an_ardupilot_quad_x(pwm: tuple, signs: tuple) -> None:
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    aligner = Aligner(inputs=InputSource.SERVO_OUTPUT_RAW, frame=Frame.X)
+    parser = mavlink.MAVLink(None)
+    for msg in (mavlink.MAVLink_servo_output_raw_message(100_000, 0, *pwm, 0, 0, 0, 0),
+                mavlink.MAVLink_attitude_message(100, 0, 0, 0, 0, 0, 0)):
+        (decoded,) = parser.parse_buffer(msg.pack(mav))
+        ticks = aligner.feed(decoded)
+    (tick,) = ticks
+    p = QuadParams()
+    omega = [(x - 1000) * 1e-3 * p.omega_max for x in pwm]
+    assert tick.u[0] == pytest.approx(p.b * sum(o * o for o in omega))
+    assert [int(np.sign(round(v, 9))) for v in tick.u[1:]] == list(signs)

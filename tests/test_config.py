@@ -75,3 +75,12 @@ def test_config_show_and_check_commands(tmp_path: Path) -> None:
     assert runner.invoke(main, ["config", "check", str(good)]).exit_code == 0
     usage = runner.invoke(main, ["daemon", "--config", str(bad)])
     assert usage.exit_code == 2 and "quadfdi: error: config" in usage.output
+
+
+def test_config_show_output_is_a_valid_config_file(tmp_path: Path) -> None:
+    shown = CliRunner().invoke(main, ["config", "show", "--repeat-s", "7"], env={})
+    path = tmp_path / "shown.toml"
+    path.write_text(shown.output, encoding="utf-8")
+    assert check_file(path) == []
+    cfg, _ = resolve({}, path, {})
+    assert cfg.repeat_s == 7.0 and cfg == resolve({"repeat_s": 7.0}, None, {})[0]

@@ -54,6 +54,14 @@ def test_events_file_and_json_summary(tmp_path: Path):
     assert out.read_text() == ""
 
 
+def test_a_scenario_file_is_flown_in_process_and_replays_like_its_tlog(tmp_path: Path, example_file: Path):
+    flown = run(str(example_file))
+    assert flown.exit_code == 0, flown.output
+    write_tlog(simulate(Scenario.from_dict(json.loads(example_file.read_text()))), tmp_path / "same.tlog")
+    from_tlog = run(str(tmp_path / "same.tlog"))
+    assert flown.stdout == from_tlog.stdout and '"fault":"roll"' in flown.stdout
+
+
 @pytest.mark.parametrize("content", [b"", b"hello, not a log\n", bytes(range(256)) * 10])
 def test_unreadable_files_exit_2_with_one_line(tmp_path: Path, content: bytes):
     path = tmp_path / "bad.tlog"

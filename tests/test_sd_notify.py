@@ -8,10 +8,14 @@ import threading
 from pathlib import Path
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quadfdi.daemon.config import DaemonConfig
+from quadfdi.daemon.mcap_log import McapLog
+from quadfdi.daemon.monitor import Monitor
 from quadfdi.daemon.sd_notify import Notifier
-from quadfdi.daemon.service import run_daemon
+from quadfdi.daemon.service import run_daemon, status_line
+from quadfdi.models.bundle import Bundle
 
 
 def _receiver(address: str | bytes) -> socket.socket:
@@ -73,3 +77,19 @@ def test_daemon_is_ready_only_once_bound_and_says_stopping(tmp_path: Path) -> No
             if rest[-1] == b"STOPPING=1":
                 break
         assert rest[-1] == b"STOPPING=1" and not worker.is_alive()
+
+
+def test_status_line_shows_vehicles_rate_faults_and_a_stopped_log() -> None:
+    monitor = Monitor(Bundle.load())
+    assert status_line(monitor, 0.0, None) == "0 vehicles, 0 ticks/s, active faults: none"
+    broken = McapLog("/dev/full")
+    broken.mavlink(1.0, mavlink_message())
+    broken.close()
+    assert broken.error is not None
+    assert status_line(monitor, 12.4, broken).endswith("12 ticks/s, active faults: none; MCAP log stopped (disk?)")
+
+
+def mavlink_message():
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    (msg,) = mavlink.MAVLink(None).parse_buffer(mavlink.MAVLink_attitude_message(1, 0, 0, 0, 0, 0, 0).pack(mav))
+    return msg
