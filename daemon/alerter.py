@@ -28,6 +28,7 @@ from .signing import Signer
 
 COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 HEARTBEAT_S = 1.0
+SILENT_S = 5.0
 MAX_TEXT = 50
 RESIDUAL_NAMES = (b"rz", b"rroll", b"rpitch", b"ryaw")
 
@@ -75,7 +76,8 @@ class Alerter:
         self.repeat_s = repeat_s
         self.residual_period = math.inf if residual_hz <= 0 else 1.0 / residual_hz
         self._encoders: dict[int, mavlink.MAVLink] = {}
-        self._heartbeat: dict[int, float] = {}
+        self._heartbeat: dict[int, float] = {}  # sysid -> when our last HEARTBEAT for it went out
+        self._seen: dict[int, float] = {}  # sysid -> when its telemetry last ticked
         self._residuals: dict[int, float] = {}
         self._active: dict[tuple[int, str], tuple[str, float]] = {}  # (sysid, fault) -> (text, last sent)
         self.sent: dict[str, int] = {"STATUSTEXT": 0, "HEARTBEAT": 0, "NAMED_VALUE_FLOAT": 0}
@@ -110,13 +112,15 @@ class Alerter:
         return self.say(event.sysid, severity, text, now)
 
     def seen(self, sysid: int, now: float) -> None:
-        """A vehicle is on the link: it gets our HEARTBEAT from now on."""
+        """A vehicle is on the link: it gets our HEARTBEAT while it keeps sending (up to SILENT_S
+        after its last tick, so a vanished vehicle does not look alive through us)."""
         self._heartbeat.setdefault(sysid, now - HEARTBEAT_S)
+        self._seen[sysid] = now
 
     def housekeeping(self, now: float) -> list[Alert]:
         """Due HEARTBEATs and repeats of active faults; the repeated alerts."""
         for sysid, last in self._heartbeat.items():
-            if now - last >= HEARTBEAT_S:
+            if now - last >= HEARTBEAT_S and now - self._seen[sysid] <= SILENT_S:
                 self._heartbeat[sysid] = now
                 self._emit(sysid, mavlink.MAVLink_heartbeat_message(
                     mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,

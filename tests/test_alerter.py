@@ -61,8 +61,14 @@ def test_heartbeat_once_per_second_per_vehicle_as_onboard_controller() -> None:
     alerter.seen(2, 0.5)
     for k in range(30):  # 0 to 2.9 s
         alerter.housekeeping(0.1 * k)
+        alerter.seen(1, 0.1 * k)
     beats = [(s, m) for s, m in sent if m.get_type() == "HEARTBEAT"]
     assert sum(s == 1 for s, _ in beats) == 3 and sum(s == 2 for s, _ in beats) == 3
+    for k in range(30, 100):  # vehicle 2 stays silent: our HEARTBEAT for it stops 5 s after its last tick
+        alerter.housekeeping(0.1 * k)
+        alerter.seen(1, 0.1 * k)
+    senders = [s for s, m in sent if m.get_type() == "HEARTBEAT"]
+    assert senders.count(1) == 10 and senders.count(2) == 6
     assert all(m.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER and m.autopilot == mavlink.MAV_AUTOPILOT_INVALID
                for _, m in beats)
 
