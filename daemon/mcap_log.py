@@ -188,15 +188,26 @@ def _finite(x: float) -> float | None:
 
 
 def mavlink_json(msg: Any) -> dict[str, Any]:
-    """A pymavlink message as the JSON object its schema describes."""
+    """A pymavlink message as the JSON object its schema describes (scalars, the common case, on a
+    fast path: this runs for every message the daemon logs)."""
     out: dict[str, Any] = {"sysid": msg.get_srcSystem(), "compid": msg.get_srcComponent()}
     for name in msg.fieldnames:
-        out[name] = _json_value(getattr(msg, name))
+        value = getattr(msg, name)
+        kind = type(value)
+        if kind is int:
+            out[name] = value
+        elif kind is float:
+            out[name] = value if value - value == 0.0 else None  # NaN and inf give NaN
+        else:
+            out[name] = _json_value(value)
     return out
 
 
+_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
+
+
 def _dumps(obj: dict[str, Any]) -> bytes:
-    return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
+    return _ENCODER.encode(obj).encode()
 
 
 def _ns(t: float | None, default: int = 0) -> int:
