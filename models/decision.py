@@ -23,13 +23,20 @@ Rule (`DecisionRule`), per fault class c (``"z"``, ``"roll"``, ``"pitch"``, ``"y
   sensor's fault disturbs residuals that the others share (an attitude error tilts the
   accelerometer's vertical for as long as it lasts, even after its own evidence has faded and
   it has cleared), and that must not read as a second faulty sensor.
-* Clearing: a latched c is cleared when ``p(c) < p_clear`` on at least ``clear_k`` of the last
-  ``clear_n`` ticks since it was latched (default 100 of 100: 10 s at 10 Hz; an offset fault is
-  visible to the residuals only for the few seconds their windows span, so "cleared" means "no
-  fresh evidence for 10 s", not "proven healthy"). One ``fault_cleared``
-  event is emitted with confidence = 1 - mean p(c) over those clearing ticks (the confidence
-  that the fault is gone). After clearing, c needs a fresh ``k_of`` of ``n_window`` to be
-  declared again.
+* Clearing (``clear_on``, default ``return_step``): an offset fault is visible to the residuals
+  only for the few seconds their windows span its step, so silence after it says nothing about
+  the sensor. A latched c is therefore cleared by the sensor stepping back: once its evidence has
+  been quiet for ``quiet`` ticks (default 30: 3 s), a fresh burst of evidence for c (``k_of`` of
+  ``n_window`` at the detection threshold, c the most probable class) is the return step and
+  clears it, with confidence = mean p(c) over that burst. A fault whose evidence goes on for more
+  than ``persistent_after`` ticks after its detection (default 80: longer than any step stays
+  visible; a noise, scale or stuck fault) is persistent: its evidence is its presence, and it
+  clears when ``p(c) < p_clear`` on ``clear_k`` of the last ``clear_n`` ticks (default 100 of
+  100), with confidence = 1 - mean p(c) over those ticks. ``clear_on = quiet`` clears every fault
+  that way (the rule before return steps: "no fresh evidence for 10 s", which announced offset
+  faults as OK while they persisted). One ``fault_cleared`` event either way; after it, c needs a
+  fresh ``k_of`` of ``n_window`` to be declared again, and after a return step not before
+  ``holdoff`` ticks have passed (the step back is visible as long as the step was).
 
 `Decider.update` takes ``None`` (or a row holding NaN/inf) for a tick without usable evidence,
 e.g. stale inputs: the tick still advances every window but counts neither for detection nor
@@ -99,6 +106,13 @@ class Event:
         return json.dumps(self.to_dict(), separators=(",", ":"))
 
 
+class ClearOn(StrEnum):
+    """What clears a latched fault (see the module docstring)."""
+
+    RETURN_STEP = "return_step"  # the sensor stepping back; absence of evidence only for persistent faults
+    QUIET = "quiet"  # absence of evidence for clear_k of clear_n ticks, whatever the fault
+
+
 def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
@@ -119,9 +133,13 @@ class DecisionRule:
     holdoff: int = 70
     p_second: float = 0.99
     second_window: int = 600
+    clear_on: ClearOn = ClearOn.RETURN_STEP
+    quiet: int = 30
+    persistent_after: int = 80
 
     def __post_init__(self) -> None:
-        for name in ("holdoff", "second_window"):
+        object.__setattr__(self, "clear_on", ClearOn(self.clear_on))
+        for name in ("holdoff", "second_window", "quiet", "persistent_after"):
             v = getattr(self, name)
             if not _is_int(v) or not 0 <= v <= 100_000:
                 raise RuleError(f"decision rule: {name} must be an integer in 0..100000, not {v!r}")
@@ -156,7 +174,7 @@ class Decider:
     """
 
     __slots__ = ("rule", "sysid", "_rows", "_det", "_clr", "_latched", "_det_full", "_clr_full", "_last", "_since",
-                 "_k_of")
+                 "_k_of", "_age", "_quiet", "_armed", "_ret", "_persistent", "_blocked")
 
     def __init__(self, rule: DecisionRule | None = None, sysid: int = 1):
         self.rule = DecisionRule() if rule is None else rule
@@ -173,6 +191,15 @@ class Decider:
         self._clr = [0] * _N  # bit i set: clearing evidence for latched class c i ticks ago
         self._last = 0  # class of the latest detection
         self._since = 1 << 30  # ticks since the latest detection
+        # per latched class: ticks since its detection and since its latest evidence tick, whether its
+        # evidence has died out since (armed: the next burst is the return step), its return-burst
+        # window, and whether its evidence lasted beyond persistent_after (a continuous fault)
+        self._age = [0] * _N
+        self._quiet = [0] * _N
+        self._armed = [False] * _N
+        self._ret = [0] * _N
+        self._persistent = [False] * _N
+        self._blocked = [0] * _N  # ticks during which c cannot be declared (its return step's transient)
 
     @property
     def active(self) -> frozenset[str]:
@@ -184,6 +211,7 @@ class Decider:
         self._rows.clear()
         self._det = [0] * _N
         self._clr = [0] * _N
+        self._ret = [0] * _N
 
     def update(self, t: float, proba) -> list[Event]:
         """Feed one tick at flight time ``t`` (s); return the events it triggers, in class order."""
@@ -206,15 +234,22 @@ class Decider:
         if True in latched:
             full = self._clr_full
             for c in range(1, _N):
-                if latched[c]:
-                    m = ((clr[c] << 1) | (p is not None and p[c] < rule.p_clear)) & full
-                    clr[c] = m
+                if not latched[c]:
+                    continue
+                m = ((clr[c] << 1) | (p is not None and p[c] < rule.p_clear)) & full
+                clr[c] = m
+                event = None
+                if rule.clear_on is ClearOn.QUIET or self._persistent[c]:
                     if m.bit_count() >= rule.clear_k:
-                        latched[c] = False
-                        clr[c] = 0
-                        det[c] = 0
-                        pc = self._mean_over(c, m)
-                        events.append(Event(t, self.sysid, EventKind.FAULT_CLEARED, CLASSES[c], 1.0 - pc))
+                        event = Event(t, self.sysid, EventKind.FAULT_CLEARED, CLASSES[c], 1.0 - self._mean_over(c, m))
+                if event is None:
+                    event = self._return_step(c, t, p)
+                    if event is not None:  # the step back looks like a fault for as long as a step does
+                        self._blocked[c] = rule.holdoff
+                if event is not None:
+                    latched[c] = False
+                    clr[c] = det[c] = 0
+                    events.append(event)
 
         # Detection, for classes not latched.
         full = self._det_full
@@ -229,6 +264,12 @@ class Decider:
             threshold = rule.z_p_detect if best == 1 else rule.p_detect
             if bp < (rule.p_second if second and best != self._last else threshold):
                 best = 0
+        blocked = self._blocked
+        for c in range(1, _N):
+            if blocked[c]:
+                blocked[c] -= 1
+                if c == best:
+                    best = 0
         for c in range(1, _N):
             if not latched[c]:
                 det[c] = ((det[c] << 1) | (c == best)) & full[c]
@@ -239,8 +280,33 @@ class Decider:
                 latched[best] = True
                 det[best] = 0
                 clr[best] = 0
+                self._age[best] = self._quiet[best] = self._ret[best] = 0
+                self._armed[best] = self._persistent[best] = False
                 events.append(Event(t, self.sysid, EventKind.FAULT_DETECTED, CLASSES[best], self._mean_over(best, m)))
         return events
+
+    def _return_step(self, c: int, t: float, p: list | None) -> Event | None:
+        """A latched c's evidence on this tick: continuing (maybe making it persistent), or, once it
+        has been quiet for `quiet` ticks, a fresh burst (k_of of n_window) that is the sensor stepping
+        back: the fault_cleared event, with confidence = mean p(c) over the burst."""
+        rule = self.rule
+        self._age[c] += 1
+        threshold = rule.z_p_detect if c == 1 else rule.p_detect
+        evidence = p is not None and p[c] >= threshold and p[c] >= max(p[i] for i in range(_N) if i != c)
+        if not self._armed[c]:
+            if evidence:
+                self._quiet[c] = 0
+                if self._age[c] > rule.persistent_after:
+                    self._persistent[c] = True
+            else:
+                self._quiet[c] += 1
+                self._armed[c] = self._quiet[c] >= rule.quiet and not self._persistent[c]
+            return None
+        m = ((self._ret[c] << 1) | evidence) & self._det_full[c]
+        self._ret[c] = m
+        if rule.clear_on is ClearOn.RETURN_STEP and m.bit_count() >= self._k_of[c]:
+            return Event(t, self.sysid, EventKind.FAULT_CLEARED, CLASSES[c], self._mean_over(c, m))
+        return None
 
     def _mean_over(self, c: int, mask: int) -> float:
         """Mean p(c) over the ticks whose bit is set in ``mask`` (bit 0 = the latest tick)."""

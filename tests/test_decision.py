@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 
 import numpy as np
 import pytest
 
-from quadfdi.models.decision import Decider, DecisionRule, Event, EventKind, RuleError
+from quadfdi.models.decision import ClearOn, Decider, DecisionRule, Event, EventKind, RuleError
 from quadfdi.sim.errors import QuadfdiError
 
 DT = 0.1
@@ -15,7 +16,7 @@ NONE = np.array([0.96, 0.01, 0.01, 0.01, 0.01])
 
 
 #: Short clearing and no hold-off: the windows these tests step through by hand.
-SHORT = DecisionRule(clear_k=20, clear_n=20, holdoff=0, z_k_of=5, z_n_window=6, z_p_detect=0.9)
+SHORT = DecisionRule(clear_k=20, clear_n=20, holdoff=0, z_k_of=5, z_n_window=6, z_p_detect=0.9, clear_on=ClearOn.QUIET)
 #: The default rule with z under the same threshold and persistence as the angles (most tests use class z).
 SAME = DecisionRule(z_k_of=5, z_n_window=6, z_p_detect=0.9)
 
@@ -76,7 +77,7 @@ def test_latched_fault_is_not_declared_again():
 
 
 def test_fault_clears_after_clear_window():
-    d = Decider(DecisionRule(clear_k=20, clear_n=20, z_k_of=5, z_n_window=6))
+    d = Decider(DecisionRule(clear_k=20, clear_n=20, z_k_of=5, z_n_window=6, clear_on=ClearOn.QUIET))
     events = feed(d, [fault(1, 0.99)] * 5 + [fault(1, 0.15)] * 19)
     assert [e.event for _, e in events] == [EventKind.FAULT_DETECTED]  # 19 clearing ticks: still latched
     assert d.active == {"z"}
@@ -211,7 +212,8 @@ def test_wrong_probability_length_rejected():
 
 
 def test_custom_rule_two_of_three():
-    rule = DecisionRule(p_detect=0.8, k_of=2, n_window=3, z_k_of=2, z_n_window=3, p_clear=0.3, clear_k=2, clear_n=3)
+    rule = DecisionRule(p_detect=0.8, k_of=2, n_window=3, z_k_of=2, z_n_window=3, p_clear=0.3, clear_k=2, clear_n=3,
+                        clear_on=ClearOn.QUIET)
     rows = [fault(1, 0.85), NONE, fault(1, 0.9), NONE, fault(1, 0.1), NONE]
     events = feed(Decider(rule, sysid=2), rows)
     assert [(i, e.event) for i, e in events] == [(2, EventKind.FAULT_DETECTED), (4, EventKind.FAULT_CLEARED)]
@@ -241,3 +243,33 @@ def test_z_can_have_its_own_longer_persistence():
     assert [(i, e.fault) for i, e in feed(Decider(rule), rows)] == [(8, "z")]  # the 8th of the last 9
     assert [(i, e.fault) for i, e in feed(Decider(), rows)] == [(4, "z")]  # default: 5 of 6, as the angles
     assert [(i, e.fault) for i, e in feed(Decider(), [fault(2, 0.99)] * 5)] == [(4, "roll")]
+
+
+def test_an_offset_fault_stays_latched_through_silence_and_clears_on_the_return_step():
+    d = Decider(DecisionRule())
+    step = [fault(2, 0.99)] * 30  # 3 s of evidence: the step inside the residual windows
+    events = feed(d, step + [NONE] * 300)  # then 30 s of silence: the offset is still there
+    assert [(i, e.event) for i, e in events] == [(4, EventKind.FAULT_DETECTED)] and d.active == {"roll"}
+    back = feed(d, [fault(2, 0.97)] * 30, t0=40.0)  # the sensor steps back: a fresh burst
+    assert [(i, e.event, e.fault) for i, e in back] == [(4, EventKind.FAULT_CLEARED, "roll")]  # and no re-detection
+    assert back[0][1].confidence == pytest.approx(0.97) and d.active == frozenset()
+    again = feed(d, [NONE] * 50 + [fault(2, 0.99)] * 6, t0=50.0)  # a new step after the hold-off: a new fault
+    assert [(i, e.event) for i, e in again] == [(54, EventKind.FAULT_DETECTED)]
+
+
+def test_a_burst_before_the_evidence_went_quiet_does_not_clear():
+    d = Decider(DecisionRule())
+    rows = [fault(2, 0.99)] * 10 + [NONE] * 20 + [fault(2, 0.99)] * 10  # quiet for 2 s only (< 3 s)
+    assert [e.event for _, e in feed(d, rows)] == [EventKind.FAULT_DETECTED]
+    assert d.active == {"roll"}
+
+
+def test_a_persistent_fault_clears_when_its_evidence_is_gone():
+    d = Decider(DecisionRule())
+    events = feed(d, [fault(3, 0.99)] * 120 + [NONE] * 100)  # 12 s of evidence (a noise fault), then none
+    assert [(i, e.event) for i, e in events] == [(4, EventKind.FAULT_DETECTED), (219, EventKind.FAULT_CLEARED)]
+
+
+def test_rule_round_trips_through_its_dict():
+    rule = DecisionRule(clear_on="quiet", quiet=5)
+    assert rule.clear_on is ClearOn.QUIET and DecisionRule(**asdict(rule)) == rule
