@@ -60,6 +60,8 @@ class VehicleState:
             return "no ATTITUDE ticks"
         if self.no_inputs > 0.5 * self.ticks:
             return "no control inputs (ACTUATOR_CONTROL_TARGET) at the tick rate"
+        if self.held > 0.5 * self.ticks:
+            return f"altitude, control inputs or IMU arrive slower than the model's {rate_hz:g} Hz (or are lost)"
         if self.slow > 0.5 * self.ticks:
             return f"ticks arrive slower than the model's {rate_hz:g} Hz"
         if self.classified == 0:

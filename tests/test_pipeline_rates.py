@@ -37,3 +37,20 @@ def test_fifty_hertz_is_classified_like_ten_hertz() -> None:
     assert _events(50, ticks) == _events(10) == [("fault_detected", "roll")]
     # the model's ticks carry 100 ms means of the inputs, not the last 20 ms sample
     assert np.allclose(np.diff([t.t for t in ticks]), 0.1)
+
+
+def test_altitude_at_half_the_tick_rate_does_not_apply_and_raises_nothing() -> None:
+    scenario = Scenario.from_dict({"duration_s": 30.0, "rate_hz": 10, "seed": 7,
+                                   "reference": {"kind": "hover", "offset": [2.0, 0, 0, 0]},
+                                   "noise_std": {"z": 0.01, "roll": 0.003, "pitch": 0.003, "yaw": 0.003}})
+    pipeline, parser, events, n = Pipeline(Bundle.load()), mavlink.MAVLink(None), [], 0
+    for packet in flight_packets(simulate(scenario)):
+        for msg in parser.parse_buffer(packet.data) or ():
+            if msg.get_type() == "ALTITUDE":
+                n += 1
+                if n % 2:
+                    continue  # the vehicle sends ALTITUDE at 5 Hz
+            events += pipeline.feed(msg)
+    state = pipeline.vehicles[1]
+    assert events == [] and state.classified == 0
+    assert state.applicability(10.0).startswith("altitude, control inputs or IMU arrive slower")
