@@ -127,7 +127,7 @@ class Alerter:
                     mavlink.MAV_STATE_ACTIVE, 3))
         repeated = []
         for (sysid, fault), (text, last) in list(self._active.items()):
-            if now - last >= self.repeat_s:
+            if now - last >= self.repeat_s and now - self._seen.get(sysid, now) <= SILENT_S:
                 self._active[(sysid, fault)] = (text, now)
                 repeated.append(self.say(sysid, Severity.CRITICAL, text, now))
         return repeated

@@ -131,7 +131,8 @@ OPTIONS: tuple[Option, ...] = (
     Option("frame", Frame.PLUS, _choice(Frame), "Motor layout of servo_output_raw inputs: plus (this project's "
            "simulator) or x (ArduPilot QUAD/X motor order)."),
     Option("signing_key", None, _path, "MAVLink 2 signing key file (32 raw bytes, or a passphrase hashed with "
-           "SHA-256 as MAVProxy does): everything sent is signed, signed packets received are checked."),
+           "SHA-256 as MAVProxy does): everything sent is signed (incoming packets are filtered only with "
+           "--require-signed)."),
     Option("require_signed", False, _flag, "Drop (count, never process) unsigned or badly signed packets."),
     Option("state_dir", None, _path, "Where the signing timestamp is kept (default: $STATE_DIRECTORY under systemd)."),
     Option("gap_s", 1.0, _number(0.05, 3600.0), "A telemetry gap longer than this resets the model state."),
@@ -231,7 +232,8 @@ def resolve(flags: Mapping[str, Any], config: Path | None = None, env: Mapping[s
             raise ConfigError(f"{where}: {option.name} = {raw!r}: {exc}") from None
         origins[option.name] = origin
     rotating = values["mcap_max_mb"] is not None or values["mcap_max_h"] is not None
-    if rotating and not (values["mcap"] or "").endswith("/") and not Path(values["mcap"] or "").is_dir():
+    mcap = values["mcap"]
+    if rotating and (mcap is None or not (mcap.endswith("/") or Path(mcap).is_dir())):
         raise ConfigError("mcap_max_mb / mcap_max_h rotate files in a directory: give mcap as DIR/")
     if values["require_signed"] and values["signing_key"] is None:
         raise ConfigError("require_signed needs a signing_key (--signing-key FILE)")

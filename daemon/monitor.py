@@ -59,6 +59,7 @@ class Monitor:
         self._now = 0.0
         self._state_t: dict[int, float] = {}
         self._stale: set[int] = set()
+        self._tick_error: Exception | None = None
 
     def handle(self, item: Message, now: float | None = None) -> list[Event]:
         """One received message; `now` (monotonic s) times the alerter, default the receive time."""
@@ -70,6 +71,9 @@ class Monitor:
         events = self.pipeline.feed(item.msg)
         for event in events:
             self._announce(event)
+        if self._tick_error is not None:  # raised by the tick hook: reported now, after the events went out
+            error, self._tick_error = self._tick_error, None
+            raise error
         return events
 
     def housekeeping(self, now: float) -> None:
@@ -86,8 +90,13 @@ class Monitor:
         return self._t_recv if state is None or state.last_t is None else state.last_t
 
     def _announce(self, event: Event) -> None:
-        if self.on_event is not None:
-            self.on_event(event)
+        try:
+            self._alert(event)
+        finally:  # the alert goes out even when the events sink fails (a full disk, a closed pipe)
+            if self.on_event is not None:
+                self.on_event(event)
+
+    def _alert(self, event: Event) -> None:
         if self.alerter is not None:
             self._log_alert(self.alerter.event(event, self._now), event.t)
         elif self.log is not None:  # replay: the log still shows what would have been said
@@ -102,6 +111,12 @@ class Monitor:
             self.log.alert(self._t_recv, t, int(alert.severity), alert.text, alert.sysid)
 
     def _on_tick(self, state: VehicleState, tick: Tick) -> None:
+        try:
+            self._tick_outputs(state, tick)
+        except Exception as exc:  # noqa: BLE001 - kept for `handle`, so the tick's events are not lost
+            self._tick_error = exc
+
+    def _tick_outputs(self, state: VehicleState, tick: Tick) -> None:
         self._check_inputs(state, tick)
         if self.alerter is not None:
             self.alerter.seen(tick.sysid, self._now)

@@ -8,6 +8,7 @@ and reported once per kind on stderr; it never stops the daemon or loses what wa
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import sys
@@ -62,67 +63,83 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
     signer = None
     if cfg.signing_key is not None:
         signer = Signer(load_key(cfg.signing_key), cfg.state_dir or _systemd_state_dir())
-    events_out = _open_events(cfg.events) if cfg.events is not None else out
-    link = open_link(cfg.listen, signer, cfg.require_signed)
-    senders = [UdpSender(url) for url in cfg.alerts]
-
-    def send(data: bytes, sysid: int) -> None:
-        if cfg.reply:
-            link.send(data, sysid)
-        for sender in senders:
-            sender.send(data, sysid)
-
     stats = DaemonStats()
-    log = _open_log(cfg, err)
-    stats.mcap = None if log is None else str(log.path)
-
-    def on_event(event: Event) -> None:
-        stats.events.append(event)
-        events_out.write(event.to_json() + "\n")
-        events_out.flush()
-
-    aligner = Aligner(altitude=cfg.altitude, inputs=cfg.inputs, frame=cfg.frame, gap_s=cfg.gap_s, stale_s=cfg.stale_s)
-    alerter = Alerter(send, repeat_s=cfg.repeat_s, residual_hz=cfg.residual_hz, signer=signer)
-    monitor = Monitor(bundle, log=log, alerter=alerter, on_event=on_event, aligner=aligner)
-    monitor.pipeline.warm_up()
-    if on_ready is not None:
-        on_ready(link)
-    notifier.ready(f"listening on {link.describe()}")
-    status_t, status_ticks = time.monotonic(), 0
-    try:
-        while not stop.is_set():
-            for item in link.receive(POLL_S):
-                try:
-                    monitor.handle(item, time.monotonic())
-                except Exception as exc:  # noqa: BLE001 - the daemon must outlive any one message
-                    _report(stats, exc, err)
-            now = time.monotonic()
-            try:
-                monitor.housekeeping(now)
-            except Exception as exc:  # noqa: BLE001
-                _report(stats, exc, err)
-            notifier.ping(now)
-            if now - status_t >= STATUS_S:
-                ticks = sum(v.ticks for v in monitor.pipeline.vehicles.values())
-                notifier.status(status_line(monitor, (ticks - status_ticks) / (now - status_t), log))
-                status_t, status_ticks = now, ticks
-                if signer is not None:
-                    signer.save()
-    finally:
-        if signer is not None:
-            signer.save()
-        notifier.stopping()
-        notifier.close()
-        monitor.close()
-        link.close()
+    with contextlib.ExitStack() as resources:  # whatever was opened is closed, however we leave
+        events_out = out
+        if cfg.events is not None:
+            events_out = resources.enter_context(_open_events(cfg.events))
+        link = open_link(cfg.listen, signer, cfg.require_signed)
+        resources.callback(link.close)
+        senders = [UdpSender(url) for url in cfg.alerts]
         for sender in senders:
-            sender.close()
-        if events_out is not out:
-            events_out.close()
-        stats.messages = monitor.messages
-        stats.link = vars(link.stats).copy()
-        stats.alerts_sent = dict(alerter.sent)
+            resources.callback(sender.close)
+
+        def send(data: bytes, sysid: int) -> None:
+            if cfg.reply:
+                link.send(data, sysid)
+            for sender in senders:
+                sender.send(data, sysid)
+
+        def on_event(event: Event) -> None:
+            stats.events.append(event)
+            events_out.write(event.to_json() + "\n")
+            events_out.flush()
+
+        log = _open_log(cfg, err)
+        stats.mcap = None if log is None else str(log.path)
+        aligner = Aligner(altitude=cfg.altitude, inputs=cfg.inputs, frame=cfg.frame, gap_s=cfg.gap_s,
+                          stale_s=cfg.stale_s)
+        alerter = Alerter(send, repeat_s=cfg.repeat_s, residual_hz=cfg.residual_hz, signer=signer)
+        monitor = Monitor(bundle, log=log, alerter=alerter, on_event=on_event, aligner=aligner)
+        resources.callback(_finish, stats, monitor, link, alerter, signer, notifier)
+        monitor.pipeline.warm_up()
+        if on_ready is not None:
+            on_ready(link)
+        notifier.ready(f"listening on {link.describe()}")
+        _loop(cfg, stop, link, monitor, notifier, signer, log, stats, err)
     return stats
+
+
+def _loop(cfg: DaemonConfig, stop: threading.Event, link: Link, monitor: Monitor, notifier: Notifier,
+          signer: Signer | None, log: McapLog | RotatingLog | None, stats: DaemonStats, err: TextIO) -> None:
+    """Receive, handle, keep house, until stopped; no one message or error ends it."""
+    status_t, status_ticks = time.monotonic(), 0
+    while not stop.is_set():
+        try:
+            items = link.receive(POLL_S)
+        except Exception as exc:  # noqa: BLE001 - a link error is reported, then the loop goes on
+            _report(stats, exc, err)
+            items = []
+        for item in items:
+            try:
+                monitor.handle(item, time.monotonic())
+            except Exception as exc:  # noqa: BLE001 - the daemon must outlive any one message
+                _report(stats, exc, err)
+        now = time.monotonic()
+        try:
+            monitor.housekeeping(now)
+        except Exception as exc:  # noqa: BLE001
+            _report(stats, exc, err)
+        notifier.ping(now)
+        if now - status_t >= STATUS_S:
+            ticks = sum(v.ticks for v in monitor.pipeline.vehicles.values())
+            notifier.status(status_line(monitor, (ticks - status_ticks) / (now - status_t), log))
+            status_t, status_ticks = now, ticks
+            if signer is not None:
+                signer.refresh()
+
+
+def _finish(stats: DaemonStats, monitor: Monitor, link: Link, alerter: Alerter, signer: Signer | None,
+            notifier: Notifier) -> None:
+    """On the way out: persist the signing timestamp, tell systemd, finish the MCAP, take the counts."""
+    if signer is not None:
+        signer.save()
+    notifier.stopping()
+    notifier.close()
+    monitor.close()
+    stats.messages = monitor.messages
+    stats.link = vars(link.stats).copy()
+    stats.alerts_sent = dict(alerter.sent)
 
 
 Link = UdpLink | MavutilLink

@@ -19,6 +19,13 @@ KEY_BYTES = 32
 EPOCH_UNIX_S = 1420070400
 TIMESTAMP_FILE = "signing-timestamp"
 LINK_ID = 0
+#: Persisted timestamps are ahead of the last one used by this much (10 us units: 60 s).
+SAVE_MARGIN = 6_000_000
+
+
+def _now() -> int:
+    """The clock as a signing timestamp."""
+    return int((time.time() - EPOCH_UNIX_S) * 1e5)
 
 
 class SigningError(QuadfdiError, ValueError):
@@ -49,8 +56,11 @@ class Signer:
     def __init__(self, key: bytes, state_dir: Path | None = None) -> None:
         self.key = key
         self.path = None if state_dir is None else Path(state_dir) / TIMESTAMP_FILE
-        self.start = max(int((time.time() - EPOCH_UNIX_S) * 1e5), self._persisted() + 1)
+        self.start = max(_now(), self._persisted() + 1)
         self._encoders: list = []
+        #: Shared by every verifying parser: the latest timestamp seen per (sysid, compid, link), so a
+        #: packet recorded on one address cannot be replayed from another.
+        self._streams: dict = {}
 
     def _persisted(self) -> int:
         try:
@@ -58,24 +68,42 @@ class Signer:
         except (OSError, ValueError):
             return 0
 
+    def _latest(self) -> int:
+        return max([m.signing.timestamp for m in self._encoders] + [self.start])
+
     def sign(self, mav) -> None:
-        """Make a pymavlink MAVLink encoder sign everything it packs from now on."""
+        """Make a pymavlink MAVLink encoder sign everything it packs from now on, starting at the
+        clock (receivers refuse a new stream more than a minute behind theirs) and after every
+        timestamp this key has used."""
         mav.signing.secret_key = self.key
         mav.signing.link_id = LINK_ID
-        mav.signing.timestamp = self.start
+        mav.signing.timestamp = max(_now(), self._latest() + 1)
         mav.signing.sign_outgoing = True
         self._encoders.append(mav)
 
     def verify(self, mav, require: bool) -> None:
-        """Make a pymavlink parser check signatures; with `require`, unsigned packets are refused too."""
+        """Make a pymavlink parser check signatures against the key and the clock (a recorded packet
+        is too old to replay); with `require`, unsigned and badly signed packets are refused. Without
+        it they are processed: the key then only signs what we send."""
         mav.signing.secret_key = self.key
+        mav.signing.timestamp = _now()
+        mav.signing.stream_timestamps = self._streams
         mav.signing.allow_unsigned_callback = (lambda _mav, _msgid: False) if require else (lambda _mav, _msgid: True)
 
+    def refresh(self) -> None:
+        """Bring every encoder's timestamp up to the clock (a stream idle for a while must not fall a
+        minute behind), then persist (call every few seconds)."""
+        now = _now()
+        for mav in self._encoders:
+            mav.signing.timestamp = max(mav.signing.timestamp, now)
+        self.save()
+
     def save(self) -> None:
-        """Persist the latest timestamp used (at shutdown, and whenever the caller likes)."""
+        """Persist the latest timestamp used, plus a margin of a minute for what is signed before the
+        next save (so a restart after a crash never reuses one)."""
         if self.path is None:
             return
-        latest = max([m.signing.timestamp for m in self._encoders] + [self.start])
+        latest = self._latest() + SAVE_MARGIN
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             tmp = self.path.with_suffix(".tmp")

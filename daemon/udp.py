@@ -28,6 +28,8 @@ from .signing import Signer
 from .sources import Message, decode_packet, packet_length
 
 MAX_DATAGRAM = 65535
+#: At most this many datagrams per `receive` call, so HEARTBEATs and the watchdog keep their timing.
+MAX_BATCH = 2000
 _MARKERS = (0xFD, 0xFE)  # MAVLink 2 and 1 start bytes
 #: Socket receive buffer asked for (bytes); the kernel may cap it (net.core.rmem_max).
 RECEIVE_BUFFER = 8 << 20
@@ -73,7 +75,7 @@ class LinkStats:
     messages: int = 0
     bad: int = 0  # packets that failed to decode (bad CRC, truncated, unknown message id, garbage)
     empty: int = 0
-    unsigned: int = 0  # refused for a missing or bad signature (with a signing key)
+    unsigned: int = 0  # refused for a missing, bad or replayed signature (with --require-signed)
     send_errors: int = 0
 
 
@@ -171,7 +173,7 @@ class UdpLink:
         except (OSError, ValueError):  # closed meanwhile
             return []
         out: list[Message] = []
-        while ready:
+        for _ in range(MAX_BATCH if ready else 0):  # bounded: a flood must not starve housekeeping
             try:
                 data, addr = self.sock.recvfrom(MAX_DATAGRAM)
             except BlockingIOError:

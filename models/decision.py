@@ -212,6 +212,8 @@ class Decider:
         self._det = [0] * _N
         self._clr = [0] * _N
         self._ret = [0] * _N
+        self._quiet = [0] * _N  # a return step must come out of quiet seen on this stream
+        self._armed = [False] * _N
 
     def update(self, t: float, proba) -> list[Event]:
         """Feed one tick at flight time ``t`` (s); return the events it triggers, in class order."""
@@ -244,8 +246,9 @@ class Decider:
                         event = Event(t, self.sysid, EventKind.FAULT_CLEARED, CLASSES[c], 1.0 - self._mean_over(c, m))
                 if event is None:
                     event = self._return_step(c, t, p)
-                    if event is not None:  # the step back looks like a fault for as long as a step does
-                        self._blocked[c] = rule.holdoff
+                    if event is not None:  # the step back disturbs the residuals as long as a step does:
+                        self._blocked[c] = rule.holdoff  # no re-declaring c, and the hold-off for the others
+                        self._last, self._since = c, 0
                 if event is not None:
                     latched[c] = False
                     clr[c] = det[c] = 0
@@ -291,6 +294,8 @@ class Decider:
         back: the fault_cleared event, with confidence = mean p(c) over the burst."""
         rule = self.rule
         self._age[c] += 1
+        if p is None:  # no usable evidence either way (stale inputs, a filled-in tick): quiet does not grow
+            return None
         threshold = rule.z_p_detect if c == 1 else rule.p_detect
         evidence = p is not None and p[c] >= threshold and p[c] >= max(p[i] for i in range(_N) if i != c)
         if not self._armed[c]:

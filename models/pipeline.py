@@ -137,9 +137,10 @@ class Pipeline:
         if state.last_t is not None and not tick.reset and tick.t - state.last_t < 0.9 * self.period:
             state.pending = _accumulate(state.pending, tick)
             return []
-        if tick.held and not tick.reset and state.last_t is not None:
-            # a lost ALTITUDE, input or IMU message: a held-over value would read as a step in the
-            # residuals, so the tick counts as lost and is filled in from its neighbours
+        if tick.held and not tick.reset and state.last_t is not None and state.pending is None:
+            # at the model's rate, a lost ALTITUDE, input or IMU message: a held-over value would read
+            # as a step in the residuals, so the tick counts as lost and is filled in from its
+            # neighbours (in a faster stream a held sub-tick is one of the means averaged)
             state.held += 1
             return []
         if state.pending is not None:  # faster than the model rate: the tick gets its interval's means

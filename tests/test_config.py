@@ -84,3 +84,11 @@ def test_config_show_output_is_a_valid_config_file(tmp_path: Path) -> None:
     assert check_file(path) == []
     cfg, _ = resolve({}, path, {})
     assert cfg.repeat_s == 7.0 and cfg == resolve({"repeat_s": 7.0}, None, {})[0]
+
+
+def test_rotation_needs_a_log_directory() -> None:
+    with pytest.raises(ConfigError, match="give mcap as DIR/"):
+        resolve({"mcap_max_mb": 5.0}, None, {})
+    with pytest.raises(ConfigError, match="give mcap as DIR/"):
+        resolve({"mcap_max_mb": 5.0, "mcap": "run.mcap"}, None, {})
+    assert resolve({"mcap_max_mb": 5.0, "mcap": "logs/"}, None, {})[0].mcap == "logs/"

@@ -273,3 +273,12 @@ def test_a_persistent_fault_clears_when_its_evidence_is_gone():
 def test_rule_round_trips_through_its_dict():
     rule = DecisionRule(clear_on="quiet", quiet=5)
     assert rule.clear_on is ClearOn.QUIET and DecisionRule(**asdict(rule)) == rule
+
+
+def test_ticks_without_evidence_are_not_quiet_and_a_reset_needs_fresh_quiet():
+    d = Decider(DecisionRule())
+    feed(d, [fault(2, 0.95)] * 10)  # roll detected
+    assert feed(d, [None] * 40 + [fault(2, 0.95)] * 10, t0=1.0) == []  # stale inputs are no quiet
+    feed(d, [NONE] * 40, t0=6.0)  # quiet: the next burst would be the return step...
+    d.reset()  # ...but a gap or reboot comes first
+    assert feed(d, [fault(2, 0.95)] * 10, t0=11.0) == [] and d.active == {"roll"}

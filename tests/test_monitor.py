@@ -101,3 +101,19 @@ def test_a_vehicle_that_stops_sending_inputs_gets_one_warning_and_no_fault(tmp_p
         events += mon.handle(item)
     assert said == [(1, 4, "FDI: inputs stale")] and events == []
     assert mon.pipeline.vehicles[1].classified > 0
+
+
+def test_the_alert_goes_out_even_when_the_events_sink_fails(flight: Path) -> None:
+    sent: list[bytes] = []
+
+    def broken_sink(event) -> None:
+        raise OSError(28, "No space left on device")
+
+    mon = Monitor(Bundle.load(), alerter=Alerter(lambda data, sysid: sent.append(data)), on_event=broken_sink)
+    errors = 0
+    for item in TlogSource(flight):
+        try:
+            mon.handle(item, now=item.t_recv)
+        except OSError:
+            errors += 1
+    assert errors == 1 and mon.alerter.sent["STATUSTEXT"] == 1

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from quadfdi.daemon.config import ConfigError, DaemonConfig, resolve
 from quadfdi.daemon.demo import demo_scenario
 from quadfdi.daemon.service import run_daemon
-from quadfdi.daemon.signing import TIMESTAMP_FILE, Signer, SigningError, load_key
+from quadfdi.daemon.signing import EPOCH_UNIX_S, SAVE_MARGIN, TIMESTAMP_FILE, Signer, SigningError, load_key
 from quadfdi.sim.run import simulate
 from quadfdi.sim.telemetry import flight_packets
 
@@ -43,15 +43,35 @@ def test_timestamp_is_persisted_and_never_goes_back(tmp_path: Path) -> None:
     first.sign(mav)
     mav.signing.timestamp += 10**12  # as if it had signed far ahead of the clock
     first.save()
-    assert int((tmp_path / TIMESTAMP_FILE).read_text()) == mav.signing.timestamp
-    assert Signer(key, tmp_path).start == mav.signing.timestamp + 1
+    saved = int((tmp_path / TIMESTAMP_FILE).read_text())
+    assert saved == mav.signing.timestamp + SAVE_MARGIN  # a margin for what is signed before the next save
+    assert Signer(key, tmp_path).start == saved + 1
+
+
+def test_a_late_encoder_starts_at_the_clock_and_recorded_packets_cannot_be_replayed() -> None:
+    key = bytes(range(32))
+    signer = Signer(key)
+    early = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    signer.sign(early)
+    signer.start -= 10**9  # as if the daemon had started hours ago
+    late = mavlink.MAVLink(None, srcSystem=2, srcComponent=191)
+    signer.sign(late)
+    assert late.signing.timestamp >= early.signing.timestamp
+    old = mavlink.MAVLink(None, srcSystem=3, srcComponent=1)
+    old.signing.secret_key, old.signing.sign_outgoing, old.signing.timestamp = key, True, 1000  # 2015
+    recorded = mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3).pack(old)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    signer.verify(parser, require=True)
+    assert [m.get_type() for m in parser.parse_buffer(recorded)] == ["BAD_DATA"]
 
 
 def _signed_packets(key: bytes, n_skip_sign: int = 0) -> tuple[list[bytes], list[bytes]]:
     log = simulate(demo_scenario(26.0))
     plain = [p.data for p in flight_packets(log)]
     parser, signer = mavlink.MAVLink(None), mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    signer.signing.secret_key, signer.signing.sign_outgoing, signer.signing.timestamp = key, True, 10**10
+    signer.signing.secret_key, signer.signing.sign_outgoing = key, True
+    signer.signing.timestamp = int((time.time() - EPOCH_UNIX_S) * 1e5)  # a vehicle with a clock
     return plain, [parser.parse_buffer(p)[0].pack(signer, force_mavlink1=False) for p in plain]
 
 
