@@ -9,6 +9,7 @@ and reported once per kind on stderr; it never stops the daemon or loses what wa
 from __future__ import annotations
 
 import contextlib
+import gc
 import io
 import os
 import sys
@@ -93,6 +94,9 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
         monitor = Monitor(bundle, log=log, alerter=alerter, on_event=on_event, aligner=aligner)
         resources.callback(_finish, stats, monitor, link, alerter, signer, notifier)
         monitor.pipeline.warm_up()
+        # everything loaded so far (numba, pymavlink, the model) lives as long as the daemon: keep it
+        # out of the garbage collector's full passes, which otherwise stall the loop for ~0.1 s
+        gc.freeze()
         if on_ready is not None:
             on_ready(link)
         notifier.ready(f"listening on {link.describe()}")
