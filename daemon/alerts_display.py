@@ -23,8 +23,8 @@ from pymavlink import mavutil
 
 from quadfdi.sim.errors import QuadfdiError
 
-#: MAV_SEVERITY names by value (RFC 5424 levels).
-SEVERITIES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+from .alerter import Severity
+
 #: click.style arguments by severity: red for EMERGENCY..ERROR, then yellow, cyan, default, dim.
 SEVERITY_STYLES: dict[int, dict[str, Any]] = {
     0: {"fg": "red"}, 1: {"fg": "red"}, 2: {"fg": "red"}, 3: {"fg": "red"},
@@ -88,7 +88,10 @@ class _Partial:
 
 def severity_name(severity: int) -> str:
     """EMERGENCY..DEBUG for MAV_SEVERITY 0-7, SEV<n> for anything else."""
-    return SEVERITIES[severity] if 0 <= severity < len(SEVERITIES) else f"SEV{severity}"
+    try:
+        return Severity(severity).name
+    except ValueError:
+        return f"SEV{severity}"
 
 
 def _text_bytes(msg: Any) -> bytes:
@@ -246,7 +249,7 @@ def open_connection(url: str) -> Any:
     except ImportError:  # pymavlink takes any string it does not recognise for a serial port, which needs pyserial
         raise ListenError(f"cannot open {url!r}: not a udpin:/udpout:/tcp:/tcpin: address or an existing log "
                           "file (serial ports need pyserial, which is not installed)") from None
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, OverflowError) as exc:  # OverflowError: a port beyond 65535
         raise ListenError(f"cannot open {url!r}: {exc}") from None
 
 

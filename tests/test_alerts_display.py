@@ -287,7 +287,7 @@ def test_run_alerts_refuses_what_it_cannot_open() -> None:
 # --- command --------------------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("url", ["udpin:14551", "no-such-device"])
+@pytest.mark.parametrize("url", ["udpin:14551", "no-such-device", "udpin:127.0.0.1:99999"])
 def test_cli_bad_listen_is_a_one_line_usage_error(url: str) -> None:
     result = CliRunner().invoke(alerts, ["--listen", url])
     assert result.exit_code == 2, result.output
