@@ -97,14 +97,23 @@ class Monitor:
                 self.on_event(event)
 
     def _alert(self, event: Event) -> None:
-        if self.alerter is not None:
-            self._log_alert(self.alerter.event(event, self._now), event.t)
-        elif self.log is not None:  # replay: the log still shows what would have been said
-            severity, text = alert_text(event)
-            self.log.alert(self._t_recv, event.t, int(severity), text, event.sysid)
+        severity, text = alert_text(event)
+        self._say(event.sysid, severity, text, event.t, event)
         state = self.pipeline.vehicles.get(event.sysid)
         if state is not None:
             self._write_state(state, event.t)
+
+    def _say(self, sysid: int, severity: Severity, text: str, t: float, event: Event | None = None) -> None:
+        """Send an alert through the alerter (an event's also remembered for repeats), or, in replay,
+        only log what would have been said; vehicle time `t`."""
+        if self.alerter is not None:
+            if event is not None:
+                alert = self.alerter.event(event, self._now)
+            else:
+                alert = self.alerter.say(sysid, severity, text, self._now)
+            self._log_alert(alert, t)
+        elif self.log is not None:
+            self.log.alert(self._t_recv, t, int(severity), text, sysid)
 
     def _log_alert(self, alert: Alert, t: float) -> None:
         if self.log is not None:
@@ -140,10 +149,7 @@ class Monitor:
             self._stale.discard(tick.sysid)
         elif state.classified > 0 and tick.sysid not in self._stale:
             self._stale.add(tick.sysid)
-            if self.alerter is not None:
-                self._log_alert(self.alerter.say(tick.sysid, Severity.WARNING, STALE_TEXT, self._now), tick.t)
-            elif self.log is not None:
-                self.log.alert(self._t_recv, tick.t, int(Severity.WARNING), STALE_TEXT, tick.sysid)
+            self._say(tick.sysid, Severity.WARNING, STALE_TEXT, tick.t)
 
     def _write_state(self, state: VehicleState, t: float) -> None:
         if self.log is None:
