@@ -121,8 +121,6 @@ def decode_packet(mav: mavlink.MAVLink, packet: bytes | bytearray) -> Any:
     parse_buffer, and a torn packet cannot swallow the next one."""
     try:
         msg = mav.decode(bytearray(packet))
-    except mavlink.MAVError:
-        raise
     except (IndexError, ValueError, TypeError, UnicodeError, struct.error) as exc:
         raise mavlink.MAVError(f"undecodable packet: {exc}") from None
     if msg.get_type() == "BAD_DATA":
