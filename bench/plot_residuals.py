@@ -2,7 +2,7 @@
 
 For each sensor, a held-out `sines` flight with the example's noise and wind and an abrupt +0.1
 fault at 30 s goes through the default model; the figure shows the shortest-horizon HW residual,
-the 0.5 s kinematic residual of that sensor (gyro for angles, accelerometer for z), and the
+the 0.5 s gyro residual of an angle or the altitude's step scan (t statistic), and the
 classifier's probability of the faulty class, with the onset, the detection and the clearing marked.
 
     pip install matplotlib   # only these plots need it
@@ -51,10 +51,11 @@ def main() -> None:
         proba[ok] = bundle.mlp.predict_proba(bundle.scale(feats[ok]))
         decider = Decider(bundle.rule)
         found = [e for k in range(flight.n) for e in decider.update(flight.t[k], proba[k] if ok[k] else None)]
-        kin = "accel1_z" if sensor == "z" else f"gyro0.5_{sensor}"
+        kin, kin_label = ("stepscan_z", "altitude step scan (t)") if sensor == "z" else \
+            (f"gyro0.5_{sensor}", "gyro residual 0.5 s (rad)")
         unit = "m" if sensor == "z" else "rad"
         rows = [(feats[:, FEATURES.index(f"hw0.3_{sensor}")], f"HW residual 0.3 s ({unit})"),
-                (feats[:, FEATURES.index(kin)], f"kinematic residual {kin} ({unit})"),
+                (feats[:, FEATURES.index(kin)], kin_label),
                 (proba[:, CLASSES.index(sensor)], f"p({sensor})")]
         for row, (values, label) in enumerate(rows):
             ax = axes[row, col]

@@ -135,9 +135,11 @@ def training_suite(n_fault: int, n_free: int, duration: float = 90.0, seed: int 
 
 
 def heldout_suite(kinds: tuple[FaultKind, ...] = (FaultKind.ABRUPT,), per_cell: int = 7, free_hours: float = 10.0,
-                  duration: float = 60.0, free_duration: float = 600.0, seed: int = HELDOUT_SEED) -> list[FlightSpec]:
+                  duration: float = 60.0, free_duration: float = 600.0, seed: int = HELDOUT_SEED,
+                  imu_noise: bool = False) -> list[FlightSpec]:
     """Held-out flights: for each kind, sensor, size and sign `per_cell` fault flights (7 gives
-    4 x 4 x 2 x 7 = 224 per kind), then `free_hours` of fault-free flight; the example's noise and wind."""
+    4 x 4 x 2 x 7 = 224 per kind), then `free_hours` of fault-free flight; the example's noise and
+    wind, and with `imu_noise` a random gyro and accelerometer noise as in training."""
     specs = []
     n = 0
     for kind in kinds:
@@ -147,9 +149,11 @@ def heldout_suite(kinds: tuple[FaultKind, ...] = (FaultKind.ABRUPT,), per_cell: 
                     for _ in range(per_cell):
                         n += 1
                         family = HELDOUT_FAMILIES[n % 2]
-                        specs.append(make_flight(seed + n, family, duration, sensor, kind, sign * size))
+                        specs.append(make_flight(seed + n, family, duration, sensor, kind, sign * size,
+                                                 imu_noise=imu_noise))
     for i in range(round(free_hours * 3600 / free_duration)):
-        specs.append(make_flight(seed + 100_000 + i, HELDOUT_FAMILIES[i % 2], free_duration, None, None, 0.0))
+        specs.append(make_flight(seed + 100_000 + i, HELDOUT_FAMILIES[i % 2], free_duration, None, None, 0.0,
+                                 imu_noise=imu_noise))
     return specs
 
 

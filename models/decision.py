@@ -4,9 +4,9 @@ Rule (`DecisionRule`), per fault class c (``"z"``, ``"roll"``, ``"pitch"``, ``"y
 
 * Evidence for c on a tick: c is not latched, c is the most probable class among the classes
   that are not latched (``"none"`` is never latched, so it always competes), and
-  ``p(c) >= p_detect`` (for z ``z_p_detect``, default 0.7: the altitude has no rate sensor and
-  its classifier output is the least sharp; the held-out development suite measured that 0.7
-  finds small altitude faults without a false alarm more than the angles' 0.9 does).
+  ``p(c) >= p_detect`` (for z ``z_p_detect``, by default the same 0.9: since the altitude step
+  scan, the classifier's z output is as sharp as the angles'; with 0.7 the held-out development
+  suite gave 0.8 false alarms per hour instead of 0.3, for no more isolation).
   Excluding latched classes lets a second fault be declared while the first one stays latched:
   the second class's own probability is its evidence.
 * Detection: evidence on at least ``k_of`` of the last ``n_window`` ticks (default 5 of 6; z has
@@ -23,6 +23,10 @@ Rule (`DecisionRule`), per fault class c (``"z"``, ``"roll"``, ``"pitch"``, ``"y
   sensor's fault disturbs residuals that the others share (an attitude error tilts the
   accelerometer's vertical for as long as it lasts, even after its own evidence has faded and
   it has cleared), and that must not read as a second faulty sensor.
+* While a roll or pitch fault is latched, z is not declared (``attitude_masks_z``, default on):
+  every altitude residual compares the altimeter with the accelerometer's vertical, which is
+  computed with the measured attitude, and a wrong attitude makes it wrong whenever the vehicle
+  manoeuvres, for as long as the fault lasts. No residual here can tell an altitude fault then.
 * Clearing (``clear_on``, default ``return_step``): an offset fault is visible to the residuals
   only for the few seconds their windows span its step, so silence after it says nothing about
   the sensor. A latched c is therefore cleared by the sensor stepping back: once its evidence has
@@ -126,7 +130,7 @@ class DecisionRule:
     n_window: int = 6
     z_k_of: int = 5
     z_n_window: int = 6
-    z_p_detect: float = 0.7
+    z_p_detect: float = 0.9
     p_clear: float = 0.2
     clear_k: int = 100
     clear_n: int = 100
@@ -136,9 +140,12 @@ class DecisionRule:
     clear_on: ClearOn = ClearOn.RETURN_STEP
     quiet: int = 30
     persistent_after: int = 80
+    attitude_masks_z: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "clear_on", ClearOn(self.clear_on))
+        if not isinstance(self.attitude_masks_z, bool):
+            raise RuleError(f"decision rule: attitude_masks_z must be true or false, not {self.attitude_masks_z!r}")
         for name in ("holdoff", "second_window", "quiet", "persistent_after"):
             v = getattr(self, name)
             if not _is_int(v) or not 0 <= v <= 100_000:
@@ -266,6 +273,8 @@ class Decider:
             second = True in latched[1:] or self._since <= rule.second_window
             threshold = rule.z_p_detect if best == 1 else rule.p_detect
             if bp < (rule.p_second if second and best != self._last else threshold):
+                best = 0
+            elif best == 1 and rule.attitude_masks_z and (latched[2] or latched[3]):
                 best = 0
         blocked = self._blocked
         for c in range(1, _N):

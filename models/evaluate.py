@@ -34,12 +34,15 @@ from .errors import DataError
 from .pipeline import Pipeline
 
 #: Built-in suites: name -> (kinds, fault flights per sensor x size x sign cell, fault-free hours,
-#: seed). `heldout-fresh` is `heldout` drawn again from seeds nobody looked at during development.
-SUITES: dict[str, tuple[tuple[FaultKind, ...], int, float, int]] = {
-    "heldout": ((FaultKind.ABRUPT,), 7, 10.0, HELDOUT_SEED),
-    "heldout-fresh": ((FaultKind.ABRUPT,), 7, 10.0, HELDOUT_SEED + 500_000),
-    "heldout-kinds": ((FaultKind.DRIFT, FaultKind.STUCK, FaultKind.NOISE, FaultKind.SCALE), 2, 0.0, HELDOUT_SEED),
-    "quick": ((FaultKind.ABRUPT,), 1, 0.5, HELDOUT_SEED),
+#: seed, IMU noise). `heldout-fresh` is `heldout` drawn again from seeds nobody looked at during
+#: development; `heldout-imu` adds gyro and accelerometer noise (the example has none).
+SUITES: dict[str, tuple[tuple[FaultKind, ...], int, float, int, bool]] = {
+    "heldout": ((FaultKind.ABRUPT,), 7, 10.0, HELDOUT_SEED, False),
+    "heldout-fresh": ((FaultKind.ABRUPT,), 7, 10.0, HELDOUT_SEED + 500_000, False),
+    "heldout-imu": ((FaultKind.ABRUPT,), 7, 10.0, HELDOUT_SEED + 700_000, True),
+    "heldout-kinds": ((FaultKind.DRIFT, FaultKind.STUCK, FaultKind.NOISE, FaultKind.SCALE), 2, 0.0, HELDOUT_SEED,
+                      False),
+    "quick": ((FaultKind.ABRUPT,), 1, 0.5, HELDOUT_SEED, False),
 }
 Progress = Callable[[str], None]
 
@@ -62,8 +65,8 @@ class FlightResult:
 def suite_specs(suite: str) -> list[FlightSpec]:
     """A built-in suite by name, or every scenario file (*.json) of a directory."""
     if suite in SUITES:
-        kinds, per_cell, hours, seed = SUITES[suite]
-        return heldout_suite(kinds, per_cell, hours, seed=seed)
+        kinds, per_cell, hours, seed, imu = SUITES[suite]
+        return heldout_suite(kinds, per_cell, hours, seed=seed, imu_noise=imu)
     folder = Path(suite)
     if not folder.is_dir():
         raise DataError(f"suite {suite!r}: not a built-in suite ({', '.join(SUITES)}) nor a directory")

@@ -13,6 +13,12 @@ Every residual compares a measured output with a prediction made from an indepen
   rate sensor that the altitude lacks; 3-5 s windows average the altitude noise down; the bias
   term keeps an attitude error, which tilts the accelerometer's vertical, from reading as an
   altitude fault).
+- Altitude step scan: a generalised likelihood-ratio test for a step in z minus the doubly
+  integrated accelerometer at any tick of the last SCAN_S s (after the level, rate, acceleration
+  bias and, each within its bound, the impulsive ticks' steps are fitted), as the t statistic of
+  the best step. It sees a step for the first 5 s after its onset (onsets in the window's first
+  second are not scored; the accel windows see it only until their fit window reaches it), and
+  its own noise estimate scales it.
 - Activity: log10 RMS over 1 s of the tick-to-tick change of the gyro rates and vertical acceleration
   (the kinematic residuals are least exact in hard manoeuvres; this tells the classifier when).
 - Noise level: log10 RMS over 2 s of the one-step kinematic innovation (pure sensor noise when healthy).
@@ -74,6 +80,12 @@ NOISE_S, STUCK_S = 2.0, 1.0
 #: the fit window, discount its bound).
 STEP_TOL_M = 0.002
 MAX_STEPS = 6
+#: The altitude step scan: a window of SCAN_S s, candidate onsets at least SCAN_MIN_S after its
+#: start, and at most SCAN_MAX_STEPS impulsive ticks fitted (more, and it reports 0: blind). Its
+#: noise estimate is at least SCAN_NOISE_FLOOR_M (m): no altimeter is better, and a noise-free
+#: simulation would otherwise turn the float32 rounding of MAVLink into huge t statistics.
+SCAN_S, SCAN_MIN_S, SCAN_MAX_STEPS = 6.0, 1.0, 9
+SCAN_NOISE_FLOOR_M = 0.002
 COLUMNS_ARR = np.asarray(COLUMNS, np.int64)
 #: Activity and noise levels are reported as log10(LOG_FLOOR + RMS): they span decades, and a
 #: manoeuvre or a noise fault far beyond training should not drive the classifier's tanh units
@@ -86,6 +98,7 @@ FEATURES: tuple[str, ...] = (
     *(h.name("hw", o) for h in HW_HORIZONS for o in OUTPUTS),
     *(h.name("gyro", o) for h in GYRO_HORIZONS for o in ANGLES),
     *(h.name("accel", "z") for h in ACCEL_HORIZONS),
+    "stepscan_z",
     *(f"activity_{o}" for o in OUTPUTS),
     *(f"noise_{o}" for o in OUTPUTS),
     *(f"stuck_{o}" for o in OUTPUTS),
@@ -102,7 +115,12 @@ def _specs(rate_hz: float) -> np.ndarray:
 def history_needed(rate_hz: float) -> int:
     """Ticks of clean history before every feature is defined."""
     specs = _specs(rate_hz)
-    return int(max((specs[:, 0] + specs[:, 1]).max() + 2, round(NOISE_S * rate_hz) + 2))
+    return int(max((specs[:, 0] + specs[:, 1]).max() + 2, round(NOISE_S * rate_hz) + 2, _scan(rate_hz)[0] + 2))
+
+
+def _scan(rate_hz: float) -> tuple[int, int]:
+    """(window, first candidate) of the step scan in ticks at `rate_hz`."""
+    return max(8, round(SCAN_S * rate_hz)), max(2, round(SCAN_MIN_S * rate_hz))
 
 
 @kernel
@@ -225,6 +243,16 @@ def window_residual(y, v, x, c0, c1, a, b, c, k, nfit, h, m, na, bias, out_x, ou
 
 
 @kernel
+def impulse_bound(up, kk, k, dt):
+    """How far (m) the vehicle may have moved more or less than the interval means of the vertical
+    acceleration say, around tick kk (k: the newest tick): dt^2/8 times the sharpest change next to it."""
+    jump = abs(up[kk] - up[kk - 1])
+    if kk < k:
+        jump = max(jump, abs(up[kk + 1] - up[kk]))
+    return 0.125 * dt * dt * jump
+
+
+@kernel
 def accel_residual(y, up, k, nfit, h, m, bias, dt, gram, rhs, coef, steps):
     """Mean over ticks k-m+1..k of z minus its doubly integrated vertical acceleration, after a window
     fit over s..k-h (s = k-h-nfit) of the initial level and rate, a constant acceleration bias (with
@@ -239,11 +267,7 @@ def accel_residual(y, up, k, nfit, h, m, bias, dt, gram, rhs, coef, steps):
     n_steps = 0
     unexplained = 0.0
     for i in range(1, n):
-        kk = s + i
-        jump = abs(up[kk] - up[kk - 1])
-        if kk < k:
-            jump = max(jump, abs(up[kk + 1] - up[kk]))
-        bound = 0.125 * dt * dt * jump
+        bound = impulse_bound(up, s + i, k, dt)
         if bound > STEP_TOL_M:
             if i > nfit or n_steps == MAX_STEPS:
                 unexplained += bound
@@ -285,7 +309,96 @@ def accel_residual(y, up, k, nfit, h, m, bias, dt, gram, rhs, coef, steps):
 
 
 @kernel
-def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, dt, n_noise, n_stuck, out):
+def step_scan(y, up, k, n, jmin, dt, basis, e, scratch):
+    """Signed t statistic of the best single step in z minus the doubly integrated acceleration over
+    ticks k-n+1..k, at an onset jmin..n-1 ticks into the window, after least squares on the level,
+    rate, a constant acceleration bias and a step at every impulsive tick (see accel_residual).
+    Those impulsive steps are not free: each has a prior N(0, (bound / sqrt 3)^2), the spread of
+    an error uniform within its bound, as a pseudo-observation row of weight sigma sqrt 3 / bound
+    (sigma: the altimeter noise, estimated robustly), so a 0.1 m altimeter step at a 2 cm impulse
+    still shows (the controller reacts within the fault's own interval). `scratch` holds at least
+    max(n, 3 + SCAN_MAX_STEPS) values.
+    Gram-Schmidt on that basis leaves the residual e; a step at j then adds, per unit, the suffix of
+    the step column orthogonal to the basis, so every candidate costs O(basis size). 0.0 where
+    more than SCAN_MAX_STEPS impulsive ticks leave the scan blind."""
+    s = k - n + 1
+    rows = n + SCAN_MAX_STEPS
+    forced, prev, prev2 = 0.0, 0.0, 0.0
+    for i in range(n):
+        kk = s + i
+        forced = 2.0 * prev - prev2 + 0.5 * dt * dt * (up[kk] + up[kk - 1])
+        prev2, prev = prev, forced
+        e[i] = y[kk] - forced
+    for i in range(n, rows):
+        e[i] = 0.0
+    # the altimeter's noise, robustly: the MAD of second differences (white noise: std sqrt 6 sigma)
+    for i in range(n - 2):
+        scratch[i] = abs(e[i + 2] - 2.0 * e[i + 1] + e[i])
+    sigma = max(SCAN_NOISE_FLOOR_M, 1.4826 * np.median(scratch[:n - 2]) / math.sqrt(6.0))
+    for i in range(rows):
+        for q in range(basis.shape[1]):
+            basis[i, q] = 0.0
+    for i in range(n):
+        basis[i, 0] = 1.0
+        basis[i, 1] = i / n
+        basis[i, 2] = 0.5 * (i + 1) * (i + 2) / (n * n)
+    p = 3
+    for i in range(1, n):
+        bound = impulse_bound(up, s + i, k, dt)
+        if bound > STEP_TOL_M:
+            if p == basis.shape[1]:
+                return 0.0
+            for q in range(i, n):
+                basis[q, p] = 1.0
+            basis[n + p - 3, p] = sigma * math.sqrt(3.0) / bound
+            p += 1
+    m = 0  # modified Gram-Schmidt in place: columns 0..m-1 orthonormal
+    for c in range(p):
+        for r in range(m):
+            dot = 0.0
+            for i in range(rows):
+                dot += basis[i, r] * basis[i, c]
+            for i in range(rows):
+                basis[i, c] -= dot * basis[i, r]
+        norm = 0.0
+        for i in range(rows):
+            norm += basis[i, c] * basis[i, c]
+        norm = math.sqrt(norm)
+        if norm > 1e-6:
+            for i in range(rows):
+                basis[i, m] = basis[i, c] / norm
+            m += 1
+    for r in range(m):
+        dot = 0.0
+        for i in range(rows):
+            dot += basis[i, r] * e[i]
+        for i in range(rows):
+            e[i] -= dot * basis[i, r]
+    ee = 0.0
+    for i in range(rows):
+        ee += e[i] * e[i]
+    dof = n + p - 3 - m - 1  # data and prior rows, less the fitted parameters and the step
+    for r in range(m):
+        scratch[r] = 0.0  # suffix sums of the orthonormal columns
+    tail, best = 0.0, 0.0
+    for j in range(n - 1, jmin - 1, -1):
+        tail += e[j]
+        proj = 0.0
+        for r in range(m):
+            scratch[r] += basis[j, r]
+            proj += scratch[r] * scratch[r]
+        ss = (n - j) - proj  # squared norm of the step column's part orthogonal to the basis
+        if ss < 0.5:  # a step there is all but the impulse's own (its bound well above the noise)
+            continue
+        var = max((ee - tail * tail / ss) / dof, SCAN_NOISE_FLOOR_M * SCAN_NOISE_FLOOR_M)
+        t = tail / math.sqrt(ss * var)
+        if abs(t) > abs(best):
+            best = t
+    return best
+
+
+@kernel
+def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out):
     """All N_FEATURES at tick k from the histories (rows <= k); the caller guarantees the history."""
     rows = 0
     for hz in range(specs.shape[0]):
@@ -315,6 +428,10 @@ def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, dt, n_noise
         nfit, h, m, bias = specs[hz, 0], specs[hz, 1], specs[hz, 2], specs[hz, 3]
         out[i] = accel_residual(y[:, 0], up, k, nfit, h, m, bias, dt, big_gram, big_rhs, big_coef, steps)
         i += 1
+    rows = scan[0] + SCAN_MAX_STEPS
+    out[i] = step_scan(y[:, 0], up, k, scan[0], scan[1], dt, np.empty((rows, 3 + SCAN_MAX_STEPS)), np.empty(rows),
+                       np.empty(max(scan[0], 3 + SCAN_MAX_STEPS)))
+    i += 1
     # activity: RMS over the stuck window of the change of vertical acceleration and of the gyro
     # rates (kinematic residuals are least exact in hard manoeuvres; this tells the classifier when)
     for j in range(4):
@@ -350,11 +467,11 @@ def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, dt, n_noise
 
 
 @kernel
-def features_all(y, x, v, rates, up, run, need, a, b, c, out_x, out_v, specs, dt, n_noise, n_stuck, out):
+def features_all(y, x, v, rates, up, run, need, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out):
     """features_at for every tick with `need` ticks of clean history; other rows stay NaN."""
     for k in range(y.shape[0]):
         if run[k] >= need:
-            features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, dt, n_noise, n_stuck, out[k])
+            features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out[k])
 
 
 @kernel
@@ -445,7 +562,8 @@ def flight_features(model: ModelArrays, flight: Flight) -> np.ndarray:
     out = np.full((n, N_FEATURES), np.nan)
     rate = model.rate_hz
     features_all(flight.y, x, v, rates, up, clean_run(flight), history_needed(rate), model.a, model.b, model.c,
-                 model.out_x, model.out_v, _specs(rate), model.dt, round(NOISE_S * rate), round(STUCK_S * rate), out)
+                 model.out_x, model.out_v, _specs(rate), np.array(_scan(rate), np.int64), model.dt,
+                 round(NOISE_S * rate), round(STUCK_S * rate), out)
     return out
 
 
@@ -462,6 +580,7 @@ class ResidualGenerator:
         self._rates, self._up = np.zeros((size, 3)), np.zeros(size)
         self._scratch, self._w = np.empty(3), np.empty(N_REGRESSORS)
         self._specs, self._noise, self._stuck = _specs(rate), round(NOISE_S * rate), round(STUCK_S * rate)
+        self._scan = np.array(_scan(rate), np.int64)
         self.run = 0
 
     def update(self, tick: Tick) -> np.ndarray | None:
@@ -477,7 +596,7 @@ class ResidualGenerator:
             return None
         out = np.empty(N_FEATURES)
         features_at(self._y.shape[0] - 1, self._y, self._x, self._v, self._rates, self._up, m.a, m.b, m.c, m.out_x,
-                    m.out_v, self._specs, m.dt, self._noise, self._stuck, out)
+                    m.out_v, self._specs, self._scan, m.dt, self._noise, self._stuck, out)
         return out
 
 

@@ -30,12 +30,15 @@ from .classifier import CLASSES, MLP
 from .dataset import FlightSpec, labels, training_suite
 from .flight import Flight
 from .hammerstein_wiener import HammersteinWiener, fit_percent
-from .residuals import FEATURES, ModelArrays, flight_features
+from .residuals import ACCEL_HORIZONS, FEATURES, ModelArrays, flight_features
 
 #: Classifier inputs of the product's default model and of the paper's baseline.
 DEFAULT_FEATURES = FEATURES
 BASELINE_FEATURES = FEATURES[:4]
-_ACCEL = [i for i, f in enumerate(FEATURES) if f.startswith("accel")]
+_ACCEL = [FEATURES.index(h.name("accel", "z")) for h in ACCEL_HORIZONS]
+_SCAN = FEATURES.index("stepscan_z")
+#: |stepscan_z| below this is within its fault-free spread (about its 99th percentile).
+SCAN_QUIET_T = 4.0
 Progress = Callable[[str], None]
 #: The classifier trains on every 3rd tick: neighbouring ticks share most of their history windows,
 #: so this keeps the information at a third of the L-BFGS cost.
@@ -73,8 +76,8 @@ def _flight_rows(job: tuple[ModelArrays, FlightSpec]) -> tuple[np.ndarray, np.nd
     flight = Flight.from_log(log)
     feats = flight_features(model, flight)
     y, w = labels(spec, flight, log.y_true)
-    if spec.sensor == "z":  # an altitude fault is not taught where every accelerometer window is blind
-        w[np.all(feats[:, _ACCEL] == 0.0, axis=1)] = 0.0
+    if spec.sensor == "z":  # an altitude fault is not taught where no accelerometer residual sees it
+        w[np.all(feats[:, _ACCEL] == 0.0, axis=1) & (np.abs(feats[:, _SCAN]) < SCAN_QUIET_T)] = 0.0
     ok = np.all(np.isfinite(feats), axis=1)
     keep = np.flatnonzero(ok)[::TICK_STRIDE]
     return feats[keep].astype(np.float32), y[keep], w[keep]

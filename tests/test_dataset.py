@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from quadfdi.models.dataset import HELDOUT_FAMILIES, TRAIN_FAMILIES, heldout_suite, labels, make_flight, training_suite
+from quadfdi.models.evaluate import SUITES, suite_specs
 from quadfdi.models.flight import Flight
 from quadfdi.sim.faults import FaultKind
 from quadfdi.sim.run import simulate
@@ -36,3 +37,13 @@ def test_labels_wait_for_a_fault_to_be_visible():
     assert np.all(y[t < 10.0] == 0) and np.all(y[t >= 10.0] == 3)
     # drift of 0.01 rad/s reaches the 0.03 visibility after 3 s
     assert np.all(w[(t >= 10.0) & (t < 12.9)] == 0) and np.all(w[t >= 13.1] == 1) and np.all(w[t < 10.0] == 1)
+
+
+def test_the_imu_noise_suite_differs_from_heldout_only_by_its_imu_noise_and_seeds():
+    held, imu = suite_specs("heldout"), suite_specs("heldout-imu")
+    assert len(held) == len(imu)
+    assert all(s.scenario.noise_std.accel == 0.0 and s.scenario.noise_std.gyro == 0.0 for s in held)
+    assert all(s.scenario.noise_std.accel > 0.0 for s in imu) and max(s.scenario.noise_std.accel for s in imu) <= 0.01
+    assert [(s.sensor, s.size) for s in held] == [(s.sensor, s.size) for s in imu]
+    seeds = {name: {s.scenario.seed for s in suite_specs(name)} for name in SUITES if name != "quick"}
+    assert not seeds["heldout-imu"] & (seeds["heldout"] | seeds["heldout-fresh"])

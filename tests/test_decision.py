@@ -8,6 +8,7 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
+from quadfdi.models.classifier import CLASSES
 from quadfdi.models.decision import ClearOn, Decider, DecisionRule, Event, EventKind, RuleError
 from quadfdi.sim.errors import QuadfdiError
 
@@ -17,7 +18,7 @@ NONE = np.array([0.96, 0.01, 0.01, 0.01, 0.01])
 
 #: Short clearing and no hold-off: the windows these tests step through by hand.
 SHORT = DecisionRule(clear_k=20, clear_n=20, holdoff=0, z_k_of=5, z_n_window=6, z_p_detect=0.9, clear_on=ClearOn.QUIET)
-#: The default rule with z under the same threshold and persistence as the angles (most tests use class z).
+#: z under the same threshold and persistence as the angles (the default; most tests use class z).
 SAME = DecisionRule(z_k_of=5, z_n_window=6, z_p_detect=0.9)
 
 
@@ -57,11 +58,12 @@ def test_below_threshold_probability_is_not_evidence():
     assert feed(Decider(SAME), rows) == []
 
 
-def test_z_has_its_own_threshold():
+def test_z_can_have_its_own_threshold():
     rows = [fault(1, 0.75)] * 5
-    assert [(i, e.fault) for i, e in feed(Decider(DecisionRule()), rows)] == [(4, "z")]  # default z_p_detect 0.7
-    assert feed(Decider(DecisionRule()), [fault(2, 0.75)] * 5) == []  # an angle still needs 0.9
-    assert feed(Decider(SAME), rows) == []
+    low_z = DecisionRule(z_p_detect=0.7)
+    assert [(i, e.fault) for i, e in feed(Decider(low_z), rows)] == [(4, "z")]
+    assert feed(Decider(low_z), [fault(2, 0.75)] * 5) == []  # an angle still needs p_detect
+    assert feed(Decider(DecisionRule()), rows) == []  # default: z as the angles, 0.9
 
 
 def test_short_blip_never_fires():
@@ -197,6 +199,7 @@ def test_invalid_event_rejected(kwargs):
         {"p_clear": 0.95, "p_detect": 0.9},
         {"clear_k": 21, "clear_n": 20},
         {"clear_n": 0},
+        {"attitude_masks_z": 1},
     ],
 )
 def test_invalid_rule_rejected(kwargs):
@@ -212,7 +215,8 @@ def test_wrong_probability_length_rejected():
 
 
 def test_custom_rule_two_of_three():
-    rule = DecisionRule(p_detect=0.8, k_of=2, n_window=3, z_k_of=2, z_n_window=3, p_clear=0.3, clear_k=2, clear_n=3,
+    rule = DecisionRule(p_detect=0.8, k_of=2, n_window=3, z_k_of=2, z_n_window=3, z_p_detect=0.8, p_clear=0.3,
+                        clear_k=2, clear_n=3,
                         clear_on=ClearOn.QUIET)
     rows = [fault(1, 0.85), NONE, fault(1, 0.9), NONE, fault(1, 0.1), NONE]
     events = feed(Decider(rule, sysid=2), rows)
@@ -235,6 +239,20 @@ def test_holdoff_must_be_a_non_negative_integer():
 def test_a_second_fault_needs_stronger_evidence_while_one_is_latched():
     rows = [fault(1, 0.99)] * 5 + [np.array([0.0, 0.05, 0.95, 0.0, 0.0])] * 10
     assert [(i, e.fault) for i, e in feed(Decider(SHORT), rows)] == [(4, "z")]  # 0.95 < p_second
+
+
+def test_a_latched_roll_or_pitch_fault_masks_z_but_not_yaw():
+    strong_z = np.array([0.0, 0.999, 0.001, 0.0, 0.0])
+    rule = DecisionRule(holdoff=0)
+
+    def declared(rule: DecisionRule, rows) -> list[str]:
+        return [e.fault for _, e in feed(Decider(rule), rows) if e.event is EventKind.FAULT_DETECTED]
+
+    for attitude in (2, 3):
+        rows = [fault(attitude, 0.99)] * 5 + [strong_z] * 20
+        assert declared(rule, rows) == [CLASSES[attitude]]
+        assert declared(DecisionRule(holdoff=0, attitude_masks_z=False), rows) == [CLASSES[attitude], "z"]
+    assert declared(rule, [fault(4, 0.99)] * 5 + [strong_z] * 20) == ["yaw", "z"]
 
 
 def test_z_can_have_its_own_longer_persistence():
