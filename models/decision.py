@@ -6,7 +6,7 @@ Rule (`DecisionRule`), per fault class c (``"z"``, ``"roll"``, ``"pitch"``, ``"y
   that are not latched (``"none"`` is never latched, so it always competes), and
   ``p(c) >= p_detect`` (for z ``z_p_detect``, by default the same 0.9: since the altitude step
   scan, the classifier's z output is as sharp as the angles'; with 0.7 the held-out development
-  suite gave 0.8 false alarms per hour instead of 0.3, for no more isolation).
+  suite gave 0.8 false alarms per hour instead of 0.3, for z at 0.05 100 % instead of 92.9 %).
   Excluding latched classes lets a second fault be declared while the first one stays latched:
   the second class's own probability is its evidence.
 * Detection: evidence on at least ``k_of`` of the last ``n_window`` ticks (default 5 of 6; z has
