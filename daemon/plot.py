@@ -21,7 +21,7 @@ from mcap.exceptions import McapError
 
 from quadfdi.models.classifier import CLASSES
 from quadfdi.models.decision import DecisionRule
-from quadfdi.sim.errors import QuadfdiError
+from quadfdi.sim.errors import QuadfdiError, unreadable
 from quadfdi.sim.plant import OUTPUTS
 
 from .mcap_log import ALERTS_TOPIC, CLASSIFICATION_TOPIC, RESIDUALS_TOPIC, read_mcap
@@ -120,12 +120,8 @@ def load_run(path: str | Path) -> dict[int, VehicleRun]:
                 run.residuals.append((t, *(_number(body.get(o)) for o in OUTPUTS)))
             else:
                 probas.setdefault(sysid, []).append((t, *(_number(body.get(c)) for c in CLASSES)))
-    except FileNotFoundError:
-        raise PlotError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise PlotError(f"{path}: is a folder, not an MCAP file") from None
     except OSError as exc:
-        raise PlotError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        raise PlotError(unreadable(path, exc, "an MCAP file")) from None
     except McapError as exc:
         raise PlotError(f"{path}: not a readable MCAP file: {exc}") from None
     for sysid, run in runs.items():

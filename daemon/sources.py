@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from quadfdi.models.align import Aligner, AltitudeSource, InputSource
 from quadfdi.models.errors import DataError
 from quadfdi.models.flight import Flight
+from quadfdi.sim.errors import unreadable
 from quadfdi.sim.scenario import Scenario, load_scenario
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -279,12 +280,8 @@ def open_source(path: str | Path) -> Source:
     try:
         with open(path, "rb") as fh:
             head = fh.read(_SNIFF_BYTES)
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise DataError(f"{path}: is a folder, not a .tlog or .mcap file") from None
     except OSError as exc:
-        raise DataError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        raise DataError(unreadable(path, exc, "a .tlog or .mcap file")) from None
     if not head:
         raise DataError(f"{path}: empty file, not a MAVLink log")
     if head.startswith(MCAP_MAGIC):

@@ -5,6 +5,16 @@ subclass whose message is a single line naming what is wrong; the CLI prints it 
 """
 
 
+def unreadable(path: object, exc: OSError, expected: str) -> str:
+    """The one-line reason a file could not be read: missing, a folder where `expected` (e.g.
+    "an MCAP file") was wanted, or the operating system's own word."""
+    if isinstance(exc, FileNotFoundError):
+        return f"{path}: no such file"
+    if isinstance(exc, IsADirectoryError):
+        return f"{path}: is a folder, not {expected}"
+    return f"{path}: cannot read: {exc.strerror or exc}"
+
+
 class QuadfdiError(Exception):
     """Root of every error quadfdi raises on purpose."""
 
