@@ -299,7 +299,8 @@ def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, basel
 
 @main.command()
 @click.option("--suite", required=True, metavar="NAME_OR_DIR",
-              help="Built-in seeded suite (heldout, heldout-kinds, quick) or a folder of scenario files.")
+              help="Built-in seeded suite (heldout, heldout-fresh, heldout-imu, heldout-kinds, quick) "
+                   "or a folder of scenario files.")
 @click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path),
               help="Model directory (default: the committed default model).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")

@@ -54,6 +54,15 @@ def golden_summary(tmp: Path) -> dict:
             "truth": json.loads(Path(summary["truth"]).read_text())["faults"]}
 
 
+def test_evaluate_help_names_every_built_in_suite() -> None:
+    from quadfdi.models.evaluate import SUITES
+
+    text = " ".join(run("evaluate", "--help").output.replace("-\n", "-").split())
+    text = text.replace("- ", "-")  # click wraps a long line after a hyphen
+    missing = [name for name in SUITES if name not in text]
+    assert not missing, f"evaluate --help does not name {missing}"
+
+
 def test_sim_tlog_matches_the_golden_counts(tmp_path: Path) -> None:
     assert golden_summary(tmp_path) == json.loads(GOLDEN.read_text())
 
