@@ -240,6 +240,8 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
             raise DataError(f"{where}: {exc}") from None
     model_path, report_path = report.save(out_dir)
     progress(f"wrote {model_path} and {report_path} ({report.seconds:.1f} s)")
+    progress(f"{out_dir} holds the Hammerstein-Wiener model, not yet a detector: `quadfdi train --hw {out_dir} "
+             "--out MODEL` trains the classifier on it (with this project's simulated flights)")
     click.echo(report.to_json() if as_json else report.table())
 
 
@@ -262,9 +264,12 @@ def _progress(prefix: str):
 @click.option("--paper", is_flag=True,
               help="Only reproduce the paper's dataset (5 runs x 100 s, +0.1 abrupt faults, random row split) "
                    "and report its accuracy; writes nothing to --out but the report.")
+@click.option("--hw", "hw_path", type=click.Path(path_type=Path),
+              help="Use this Hammerstein-Wiener model (the --out folder of `quadfdi identify`, or its hw.npz) "
+                   "instead of identifying one on calm simulated flights.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, baseline: bool, paper: bool,
-          as_json: bool) -> None:
+          hw_path: Path | None, as_json: bool) -> None:
     """Identify the HW model, fly seeded training flights, train the MLP classifier (L-BFGS; the
     paper's scaled conjugate gradient is not in torch) with a 70/15/15 split by flight, and write
     the model directory.
@@ -274,11 +279,19 @@ def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, basel
       quadfdi train --out mymodel/
       quadfdi train --out baseline/ --baseline
       quadfdi train --out paper/ --paper --json
+      quadfdi identify flight.tlog --out hw/ && quadfdi train --hw hw/ --out mymodel/
     """
+    from quadfdi.models.hammerstein_wiener import HammersteinWiener
+    from quadfdi.models.identify import MODEL_FILE
     from quadfdi.models.training import train as run_training
     from quadfdi.models.training import train_paper
 
     say = _progress("train")
+    if paper and hw_path is not None:
+        raise click.UsageError("--paper identifies its own model: give --paper or --hw, not both")
+    hw = None
+    if hw_path is not None:
+        hw = HammersteinWiener.load(hw_path / MODEL_FILE if hw_path.is_dir() else hw_path)
     if paper:
         report = train_paper(seed, say)
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -287,7 +300,8 @@ def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, basel
                    f"paper protocol: {report['rows']} rows, random row split; accuracy "
                    + ", ".join(f"{k} {100 * v:.1f} %" for k, v in report["accuracy"].items()))
         return
-    result = run_training(seed=seed, n_fault=fault_flights, n_free=free_flights, baseline=baseline, progress=say)
+    result = run_training(seed=seed, n_fault=fault_flights, n_free=free_flights, baseline=baseline, progress=say,
+                          hw=hw)
     result.bundle.save(out_dir)
     say(f"wrote {out_dir} in {result.seconds:.0f} s")
     summary = {"out": str(out_dir), "seconds": round(result.seconds, 1), "flights": result.flights,
@@ -299,7 +313,7 @@ def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, basel
 
 @main.command()
 @click.option("--suite", required=True, metavar="NAME_OR_DIR",
-              help="Built-in seeded suite (heldout, heldout-fresh, heldout-imu, heldout-kinds, quick) "
+              help="Built-in seeded suite (heldout, heldout-fresh, heldout-imu, heldout-kinds, long, quick) "
                    "or a folder of scenario files.")
 @click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path),
               help="Model directory (default: the committed default model).")

@@ -81,6 +81,10 @@ class Bundle:
         try:
             manifest = json.loads(path.read_text())
         except FileNotFoundError:
+            if (folder / "hw.npz").is_file():
+                raise ModelFileError(f"{folder}: a Hammerstein-Wiener model from `quadfdi identify`, not yet a "
+                                     f"detector (no manifest.json): `quadfdi train --hw {folder} --out MODEL` makes "
+                                     "one") from None
             raise ModelFileError(f"{folder}: no manifest.json (not a model directory)") from None
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise ModelFileError(f"{path}: unreadable manifest ({exc})") from None

@@ -24,6 +24,9 @@ from .flight import Flight
 
 TRAIN_SEED = 1_000_000
 HELDOUT_SEED = 2_000_000
+LONG_SEED = 3_000_000
+#: The long suite: flights of this length (s) at each of these telemetry rates (Hz).
+LONG_DURATION_S, LONG_RATES = 1800.0, (10, 20, 50)
 #: The simulator issue's example: noise (m, rad) and wind (N, N m, s).
 EXAMPLE_NOISE = {"z": 0.01, "roll": 0.003, "pitch": 0.003, "yaw": 0.003}
 EXAMPLE_WIND = {"force_std_n": 0.2, "torque_std_nm": 0.002, "corr_time_s": 2.0}
@@ -93,11 +96,12 @@ def reference(family: Family, rng: np.random.Generator, duration: float) -> dict
 
 def make_flight(seed: int, family: Family, duration: float, sensor: str | None, kind: FaultKind | None,
                 size: float, *, noise_scale: float = 1.0, wind_scale: float = 1.0, imu_noise: bool = False,
-                onset: float | None = None) -> FlightSpec:
+                onset: float | None = None, rate_hz: float = 10.0) -> FlightSpec:
     """A flight of the family with at most one sensor fault of signed `size` at a random onset."""
     rng = np.random.default_rng(seed)
     onset = float(rng.uniform(0.2 * duration, 0.8 * duration)) if onset is None else onset
-    data: dict = {"duration_s": duration, "rate_hz": 10, "seed": seed, "reference": reference(family, rng, duration),
+    data: dict = {"duration_s": duration, "rate_hz": rate_hz, "seed": seed,
+                  "reference": reference(family, rng, duration),
                   "noise_std": {k: v * noise_scale for k, v in EXAMPLE_NOISE.items()},
                   "wind": {**EXAMPLE_WIND, "force_std_n": EXAMPLE_WIND["force_std_n"] * wind_scale,
                            "torque_std_nm": EXAMPLE_WIND["torque_std_nm"] * wind_scale}}
@@ -154,6 +158,28 @@ def heldout_suite(kinds: tuple[FaultKind, ...] = (FaultKind.ABRUPT,), per_cell: 
     for i in range(round(free_hours * 3600 / free_duration)):
         specs.append(make_flight(seed + 100_000 + i, HELDOUT_FAMILIES[i % 2], free_duration, None, None, 0.0,
                                  imu_noise=imu_noise))
+    return specs
+
+
+def long_suite(seed: int = LONG_SEED, duration: float = LONG_DURATION_S,
+               rates: tuple[float, ...] = LONG_RATES) -> list[FlightSpec]:
+    """Long flights whose offset faults stay to the end: at each rate, an abrupt fault on every
+    sensor with both signs (sizes cycling through SIZES) at an onset in the first half, then two
+    fault-free flights; held-out families, the example's noise and wind. A latched fault must stay
+    latched for the whole flight, and nothing else may be declared."""
+    specs = []
+    n = 0
+    for rate in rates:
+        for sensor in SENSORS:
+            for sign in (1, -1):
+                n += 1
+                rng = np.random.default_rng([seed, n])  # the onset's own stream, apart from the flight's
+                specs.append(make_flight(seed + n, HELDOUT_FAMILIES[n % 2], duration, sensor, FaultKind.ABRUPT,
+                                         sign * SIZES[n % len(SIZES)], rate_hz=rate,
+                                         onset=float(rng.uniform(0.05, 0.5) * duration)))
+        for i in range(2):
+            n += 1
+            specs.append(make_flight(seed + n, HELDOUT_FAMILIES[i], duration, None, None, 0.0, rate_hz=rate))
     return specs
 
 

@@ -32,7 +32,16 @@ Rule (`DecisionRule`), per fault class c (``"z"``, ``"roll"``, ``"pitch"``, ``"y
   the sensor. A latched c is therefore cleared by the sensor stepping back: once its evidence has
   been quiet for ``quiet`` ticks (default 30: 3 s), a fresh burst of evidence for c (``k_of`` of
   ``n_window`` at the detection threshold, c the most probable class) is the return step and
-  clears it, with confidence = mean p(c) over that burst. A fault whose evidence goes on for more
+  clears it, with confidence = mean p(c) over that burst, provided the burst is a step BACK.
+  `update`'s ``step`` row carries, per sensor, a signed kinematic measure of a step (for z the
+  altitude step scan's t statistic, for an angle its shortest gyro residual, rad); the return
+  burst's extreme must have the sign opposite to the detection burst's and at least
+  ``return_fraction`` (default 0.5) of its size. A burst that is no step back only restarts the
+  return-burst window and the fault stays latched: a latched attitude offset tilts the
+  accelerometer's vertical and confuses the classifier for as long as it lasts, and minutes into
+  one a burst of p(c) >= 0.9 with the kinematic residuals at noise level comes sooner or later.
+  A detection without a signed step (``step`` absent, or 0 over its burst) clears only the
+  persistent way. A fault whose evidence goes on for more
   than ``persistent_after`` ticks after its detection (default 80: longer than any step stays
   visible; a noise, scale or stuck fault) is persistent: its evidence is its presence, and it
   clears when ``p(c) < p_clear`` on ``clear_k`` of the last ``clear_n`` ticks (default 100 of
@@ -141,6 +150,7 @@ class DecisionRule:
     quiet: int = 30
     persistent_after: int = 80
     attitude_masks_z: bool = True
+    return_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "clear_on", ClearOn(self.clear_on))
@@ -160,10 +170,10 @@ class DecisionRule:
             raise RuleError(f"decision rule: z_k_of ({self.z_k_of}) exceeds z_n_window ({self.z_n_window})")
         if self.clear_k > self.clear_n:
             raise RuleError(f"decision rule: clear_k ({self.clear_k}) exceeds clear_n ({self.clear_n})")
-        for name in ("p_detect", "z_p_detect", "p_clear", "p_second"):
+        for name in ("p_detect", "z_p_detect", "p_clear", "p_second", "return_fraction"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 < v <= 1.0:
-                raise RuleError(f"decision rule: {name} must be a probability in (0, 1], not {v!r}")
+                raise RuleError(f"decision rule: {name} must be in (0, 1], not {v!r}")
         if self.p_second < self.p_detect:
             raise RuleError(f"decision rule: p_second ({self.p_second}) is below p_detect ({self.p_detect})")
         if self.p_clear > min(self.p_detect, self.z_p_detect):
@@ -176,12 +186,13 @@ class DecisionRule:
 class Decider:
     """Turns one vehicle's stream of class probabilities into `Event` s.
 
-    ``update(t, proba)`` per model tick with ``proba`` of shape (5,) in `CLASSES` order, or
-    ``None`` for a tick without usable evidence; returns the events of that tick (usually none).
+    ``update(t, proba, step)`` per model tick with ``proba`` of shape (5,) in `CLASSES` order, or
+    ``None`` for a tick without usable evidence, and ``step`` the signed step measures of the four
+    sensors (see the module docstring); returns the events of that tick (usually none).
     """
 
-    __slots__ = ("rule", "sysid", "_rows", "_det", "_clr", "_latched", "_det_full", "_clr_full", "_last", "_since",
-                 "_k_of", "_age", "_quiet", "_armed", "_ret", "_persistent", "_blocked")
+    __slots__ = ("rule", "sysid", "_rows", "_steps", "_det", "_clr", "_latched", "_det_full", "_clr_full", "_last",
+                 "_since", "_k_of", "_age", "_quiet", "_armed", "_ret", "_persistent", "_blocked", "_onset")
 
     def __init__(self, rule: DecisionRule | None = None, sysid: int = 1):
         self.rule = DecisionRule() if rule is None else rule
@@ -194,6 +205,7 @@ class Decider:
         self._clr_full = (1 << self.rule.clear_n) - 1
         self._latched = [False] * _N
         self._rows: deque = deque(maxlen=max(self.rule.n_window, self.rule.z_n_window, self.rule.clear_n))
+        self._steps: deque = deque(maxlen=self._rows.maxlen)  # per tick: the step measures, or None
         self._det = [0] * _N  # bit i set: evidence for class c on the tick i ticks ago
         self._clr = [0] * _N  # bit i set: clearing evidence for latched class c i ticks ago
         self._last = 0  # class of the latest detection
@@ -207,6 +219,7 @@ class Decider:
         self._ret = [0] * _N
         self._persistent = [False] * _N
         self._blocked = [0] * _N  # ticks during which c cannot be declared (its return step's transient)
+        self._onset = [0.0] * _N  # per latched class: the signed step of its detection burst
 
     @property
     def active(self) -> frozenset[str]:
@@ -216,14 +229,19 @@ class Decider:
     def reset(self) -> None:
         """Forget every window (after a gap or reboot); latched faults stay latched."""
         self._rows.clear()
+        self._steps.clear()
         self._det = [0] * _N
         self._clr = [0] * _N
         self._ret = [0] * _N
         self._quiet = [0] * _N  # a return step must come out of quiet seen on this stream
         self._armed = [False] * _N
 
-    def update(self, t: float, proba) -> list[Event]:
-        """Feed one tick at flight time ``t`` (s); return the events it triggers, in class order."""
+    def update(self, t: float, proba, step=None) -> list[Event]:
+        """Feed one tick at flight time ``t`` (s), with the sensors' signed step measures ``step``
+        ((4,): z, roll, pitch, yaw; None where there are none); return its events, in class order."""
+        if step is not None and len(step) != _N - 1:
+            raise ValueError(f"step measures must have {_N - 1} entries, got {len(step)}")
+        self._steps.append(None if step is None else [float(v) for v in step])
         p = None
         if proba is not None:
             p = proba.tolist() if hasattr(proba, "tolist") else list(proba)
@@ -294,13 +312,15 @@ class Decider:
                 clr[best] = 0
                 self._age[best] = self._quiet[best] = self._ret[best] = 0
                 self._armed[best] = self._persistent[best] = False
+                self._onset[best] = self._step_over(best, m)
                 events.append(Event(t, self.sysid, EventKind.FAULT_DETECTED, CLASSES[best], self._mean_over(best, m)))
         return events
 
     def _return_step(self, c: int, t: float, p: list | None) -> Event | None:
         """A latched c's evidence on this tick: continuing (maybe making it persistent), or, once it
         has been quiet for `quiet` ticks, a fresh burst (k_of of n_window) that is the sensor stepping
-        back: the fault_cleared event, with confidence = mean p(c) over the burst."""
+        back (its signed step opposite to the detection's and at least return_fraction of it): the
+        fault_cleared event, with confidence = mean p(c) over the burst."""
         rule = self.rule
         self._age[c] += 1
         if p is None:  # no usable evidence either way (stale inputs, a filled-in tick): quiet does not grow
@@ -319,8 +339,22 @@ class Decider:
         m = ((self._ret[c] << 1) | evidence) & self._det_full[c]
         self._ret[c] = m
         if rule.clear_on is ClearOn.RETURN_STEP and m.bit_count() >= self._k_of[c]:
-            return Event(t, self.sysid, EventKind.FAULT_CLEARED, CLASSES[c], self._mean_over(c, m))
+            onset, back = self._onset[c], self._step_over(c, m)
+            if onset * back < 0.0 and abs(back) >= rule.return_fraction * abs(onset):
+                return Event(t, self.sysid, EventKind.FAULT_CLEARED, CLASSES[c], self._mean_over(c, m))
+            self._ret[c] = 0  # a burst, but no step back: the fault stays latched
         return None
+
+    def _step_over(self, c: int, mask: int) -> float:
+        """The signed step measure of class c's sensor with the largest magnitude over the ticks whose
+        bit is set in ``mask`` (0.0 where none was given)."""
+        steps = self._steps
+        best = 0.0
+        for i in range(mask.bit_length()):
+            row = steps[-1 - i] if mask >> i & 1 else None
+            if row is not None and abs(row[c - 1]) > abs(best):
+                best = row[c - 1]
+        return best
 
     def _mean_over(self, c: int, mask: int) -> float:
         """Mean p(c) over the ticks whose bit is set in ``mask`` (bit 0 = the latest tick)."""

@@ -7,11 +7,14 @@ measures what a user gets from `quadfdi replay` on that flight's tlog. Scoring a
 - a fault flight is isolated when a `fault_detected` for the faulty sensor comes at or after the
   onset with no wrong-sensor detection between the onset and it; its delay is event t - onset;
 - a detection on a fault-free flight, or before the onset, is a false alarm; false alarms per hour
-  are counted over the fault-free flights.
+  are counted over the fault-free flights;
+- a `fault_cleared` for the faulty sensor while its fault is still in force is a false clear (the
+  sensor announced OK while it is not).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import multiprocessing
 import time
@@ -28,21 +31,24 @@ from quadfdi.sim.scenario import load_scenario
 from quadfdi.sim.telemetry import flight_packets
 
 from .bundle import Bundle
-from .dataset import HELDOUT_SEED, FlightSpec, heldout_suite
+from .dataset import HELDOUT_SEED, FlightSpec, heldout_suite, long_suite
 from .decision import EventKind
 from .errors import DataError
 from .pipeline import Pipeline
 
-#: Built-in suites: name -> (kinds, fault flights per sensor x size x sign cell, fault-free hours,
-#: seed, IMU noise). `heldout-fresh` is `heldout` drawn again from seeds nobody looked at during
-#: development; `heldout-imu` adds gyro and accelerometer noise (the example has none).
-SUITES: dict[str, tuple[tuple[FaultKind, ...], int, float, int, bool]] = {
-    "heldout": ((FaultKind.ABRUPT,), 7, 10.0, HELDOUT_SEED, False),
-    "heldout-fresh": ((FaultKind.ABRUPT,), 7, 10.0, HELDOUT_SEED + 500_000, False),
-    "heldout-imu": ((FaultKind.ABRUPT,), 7, 10.0, HELDOUT_SEED + 700_000, True),
-    "heldout-kinds": ((FaultKind.DRIFT, FaultKind.STUCK, FaultKind.NOISE, FaultKind.SCALE), 2, 0.0, HELDOUT_SEED,
-                      False),
-    "quick": ((FaultKind.ABRUPT,), 1, 0.5, HELDOUT_SEED, False),
+#: Built-in suites: name -> the function that draws its flights. `heldout-fresh` is `heldout` drawn
+#: again from seeds nobody looked at during development; `heldout-imu` adds gyro and accelerometer
+#: noise (the example has none); `long` holds 30-minute flights at 10, 20 and 50 Hz whose offset
+#: faults stay to the end.
+SUITES: dict[str, Callable[[], list[FlightSpec]]] = {
+    "heldout": functools.partial(heldout_suite, (FaultKind.ABRUPT,), 7, 10.0, seed=HELDOUT_SEED),
+    "heldout-fresh": functools.partial(heldout_suite, (FaultKind.ABRUPT,), 7, 10.0, seed=HELDOUT_SEED + 500_000),
+    "heldout-imu": functools.partial(heldout_suite, (FaultKind.ABRUPT,), 7, 10.0, seed=HELDOUT_SEED + 700_000,
+                                     imu_noise=True),
+    "heldout-kinds": functools.partial(heldout_suite, (FaultKind.DRIFT, FaultKind.STUCK, FaultKind.NOISE,
+                                                       FaultKind.SCALE), 2, 0.0, seed=HELDOUT_SEED),
+    "long": long_suite,
+    "quick": functools.partial(heldout_suite, (FaultKind.ABRUPT,), 1, 0.5, seed=HELDOUT_SEED),
 }
 Progress = Callable[[str], None]
 
@@ -60,13 +66,13 @@ class FlightResult:
     delay_s: float | None
     wrong_sensor_alarms: int
     false_alarms: int
+    false_clears: int = 0
 
 
 def suite_specs(suite: str) -> list[FlightSpec]:
     """A built-in suite by name, or every scenario file (*.json) of a directory."""
     if suite in SUITES:
-        kinds, per_cell, hours, seed, imu = SUITES[suite]
-        return heldout_suite(kinds, per_cell, hours, seed=seed, imu_noise=imu)
+        return SUITES[suite]()
     folder = Path(suite)
     if not folder.is_dir():
         raise DataError(f"suite {suite!r}: not a built-in suite ({', '.join(SUITES)}) nor a directory")
@@ -96,6 +102,10 @@ def run_flight(bundle: Bundle, spec: FlightSpec) -> FlightResult:
     detections = [e for e in events if e.event is EventKind.FAULT_DETECTED]
     if spec.sensor is None:
         return FlightResult(None, None, 0.0, 0.0, spec.scenario.duration_s, False, None, 0, len(detections))
+    fault = next(f for f in spec.scenario.faults if f.sensor == spec.sensor)
+    end = spec.scenario.duration_s if fault.end_s is None else fault.end_s
+    false_clears = sum(e.event is EventKind.FAULT_CLEARED and e.fault == spec.sensor and spec.onset_s <= e.t < end
+                       for e in events)
     before = [e for e in detections if e.t < spec.onset_s]
     after = [e for e in detections if e.t >= spec.onset_s]
     isolated, delay = False, None
@@ -103,7 +113,7 @@ def run_flight(bundle: Bundle, spec: FlightSpec) -> FlightResult:
         isolated, delay = True, after[0].t - spec.onset_s
     wrong = sum(e.fault != spec.sensor for e in after)
     return FlightResult(spec.sensor, str(spec.kind), spec.size, spec.onset_s, spec.scenario.duration_s,
-                        isolated, delay, wrong, len(before))
+                        isolated, delay, wrong, len(before), false_clears)
 
 
 _BUNDLE: Bundle | None = None
@@ -155,6 +165,7 @@ class EvaluationReport:
                 for s in SENSORS for z in sizes if any(r.sensor == s and abs(r.size) == z for r in faulty)},
             "wrong_sensor_alarms": sum(r.wrong_sensor_alarms for r in faulty),
             "alarms_before_onset": sum(r.false_alarms for r in faulty),
+            "false_clears": sum(r.false_clears for r in faulty),
             "seconds": round(self.seconds, 1),
         }
 
@@ -170,9 +181,13 @@ class EvaluationReport:
         for key, title in (("isolation_rate_by_size", "  |size| "), ("isolation_rate_by_sensor", "  sensor "),
                            ("isolation_rate_by_kind", "  kind   ")):
             lines += [f"{title}{k:<10} {_pct(v)}" for k, v in s[key].items()]
-        lines += [f"delay median / p90   {s['delay_s']['median']} / {s['delay_s']['p90']} s",
-                  f"false alarms / hour  {s['false_alarms_per_hour']}",
+        delay = s["delay_s"]
+        lines += ["delay median / p90   " + ("no detections" if delay["median"] is None
+                                             else f"{delay['median']} / {delay['p90']} s"),
+                  "false alarms / hour  " + ("no fault-free flights" if s["false_alarms_per_hour"] is None
+                                             else f"{s['false_alarms_per_hour']}"),
                   f"wrong-sensor alarms  {s['wrong_sensor_alarms']}, alarms before onset {s['alarms_before_onset']}",
+                  f"false clears         {s['false_clears']} (a faulty sensor announced OK while its fault lasts)",
                   f"wall time            {s['seconds']} s"]
         return "\n".join(lines)
 

@@ -43,6 +43,8 @@ NOISY_VALIDATION = {
     "wind": {"force_std_n": 0.2, "torque_std_nm": 0.002, "corr_time_s": 2.0},
 }
 MODEL_FILE, REPORT_FILE = "hw.npz", "identify.json"
+#: Free-run validation fits below this (%) get a line saying what they mean.
+FREE_RUN_NOTE_PERCENT = 50.0
 
 Progress = Callable[[str], None]
 
@@ -78,21 +80,29 @@ class IdentifyReport:
         return json.dumps(self.to_dict(), indent=indent)
 
     def table(self) -> str:
-        """The paper's Table 1 beside this run's figures."""
+        """What detection uses first (the W s-ahead fit and its residual RMS), then the free-run fits
+        beside the paper's Table 1, and what a poor free-run fit means."""
         w = f"{self.horizon_s:g} s"
-        head = ("output", "paper est", "paper val", "est", "val", f"val @{w}", "residual RMS")
+        head = ("output", "residual RMS", f"val @{w}", "free run est", "free run val", "paper est", "paper val")
         rows = [head]
         for name in OUTPUTS:
             unit = "m" if name == "z" else "rad"
             paper_est, paper_val = PAPER_FIT[name]
-            rows.append((name, f"{paper_est:.2f}", f"{paper_val:.2f}", f"{self.fit_estimation[name]:.2f}",
-                         f"{self.fit_validation[name]:.2f}", f"{self.fit_horizon_validation[name]:.2f}",
-                         f"{self.residual_rms[name]:.3g} {unit}"))
+            rows.append((name, f"{self.residual_rms[name]:.3g} {unit}", f"{self.fit_horizon_validation[name]:.2f}",
+                         f"{self.fit_estimation[name]:.2f}", f"{self.fit_validation[name]:.2f}",
+                         f"{paper_est:.2f}", f"{paper_val:.2f}"))
         widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
-        lines = ["%Fit: paper Table 1 (estimation / validation), ours free run (est / val) and "
-                 f"{w} ahead (val); residual RMS at {w}"]
+        lines = [f"Detection uses the {w}-ahead prediction: its residual RMS is what a fault must stand out from, "
+                 f"its %Fit (validation) how much of the output it explains. Free run (the paper's Table 1) "
+                 f"simulates the outputs from the inputs alone."]
         lines += ["  ".join(c.ljust(widths[i]) if i == 0 else c.rjust(widths[i]) for i, c in enumerate(r))
                   for r in rows]
+        poor = [name for name in OUTPUTS if self.fit_validation[name] < FREE_RUN_NOTE_PERCENT]
+        if poor:
+            lines.append(f"Free-run fit below {FREE_RUN_NOTE_PERCENT:g} % ({', '.join(poor)}; below 0 % the free run "
+                         "is further from the measurement than its mean is): expected in wind or noise, where no "
+                         "model run from the inputs alone stays on track for minutes; the paper measured it in calm "
+                         "air without noise. It says nothing about detection; the columns before it do.")
         lines.append(f"wall time {self.seconds:.1f} s")
         return "\n".join(lines)
 

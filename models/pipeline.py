@@ -20,13 +20,17 @@ import numpy as np
 from .align import Aligner
 from .bundle import Bundle
 from .decision import Decider, DecisionRule, Event
-from .residuals import ModelArrays, ResidualGenerator
+from .residuals import FEATURES, ModelArrays, ResidualGenerator
 from .tick import Tick
 
 #: Up to this many missing ticks (lost ATTITUDE packets) are filled in by linear interpolation
 #: between their neighbours; a longer gap restarts the model state (no classification until the
 #: residual windows have filled again).
 MAX_FILL = 3
+#: Per sensor (z, roll, pitch, yaw), the feature whose sign and size measure a step in it, for the
+#: decider's return-step check: the altitude step scan's t statistic, the shortest gyro residuals.
+STEP_FEATURES = ("stepscan_z", "gyro0.5_roll", "gyro0.5_pitch", "gyro0.5_yaw")
+_STEP_INDEX = np.array([FEATURES.index(f) for f in STEP_FEATURES], np.int64)
 
 
 @dataclass
@@ -170,7 +174,7 @@ class Pipeline:
             state.residual = raw[:4]
             state.proba = self.bundle.mlp.predict_proba_one(self.bundle.scale(raw))
             state.classified += 1
-            events = state.decider.update(tick.t, state.proba)
+            events = state.decider.update(tick.t, state.proba, raw[_STEP_INDEX])
         state.events.extend(events)
         if self.on_tick is not None:
             self.on_tick(state, tick)

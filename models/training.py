@@ -99,20 +99,26 @@ def featurise(model: ModelArrays, specs: list[FlightSpec], progress: Progress | 
 
 
 def train(*, seed: int = 7, n_fault: int = 960, n_free: int = 240, baseline: bool = False, hidden: int = 32,
-          progress: Progress | None = None, workers: int = 0) -> TrainReport:
-    """The whole training run; deterministic for a seed."""
+          progress: Progress | None = None, workers: int = 0, hw: HammersteinWiener | None = None) -> TrainReport:
+    """The whole training run; deterministic for a seed. With `hw` (from `quadfdi identify`) the
+    classifier is trained on that Hammerstein-Wiener model instead of one identified here."""
     say = progress or (lambda _msg: None)
     start = time.perf_counter()
-    say("identifying the Hammerstein-Wiener model on calm fault-free flights")
     ident = identification_flights(seed)
-    hw = HammersteinWiener().fit(ident)
+    hw_source = "given" if hw is not None else "identified on calm simulated flights"
+    if hw is None:
+        say("identifying the Hammerstein-Wiener model on calm fault-free flights")
+        hw = HammersteinWiener().fit(ident)
+    else:
+        say("using the given Hammerstein-Wiener model")
     fits = {name: round(float(v), 2) for name, v in
             zip(("z", "roll", "pitch", "yaw"), fit_percent(ident[0].y, hw.predict(ident[0])), strict=True)}
     specs = training_suite(n_fault, n_free, seed=seed * 1000 + 1_000_000)
     rows = featurise(ModelArrays.of(hw), specs, say, workers)
     report = fit_classifier(hw, rows, seed=seed, baseline=baseline, hidden=hidden, progress=say)
     report.seconds = time.perf_counter() - start
-    report.bundle.info.update(identification_fit_percent=fits, train_seconds=round(report.seconds, 1),
+    report.bundle.info.update(hw_model=hw_source, identification_fit_percent=fits,
+                              train_seconds=round(report.seconds, 1),
                               flights={"fault": n_fault, "fault_free": n_free, **report.flights})
     return report
 

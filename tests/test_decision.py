@@ -29,12 +29,16 @@ def fault(cls: int, p: float) -> np.ndarray:
     return row
 
 
-def feed(decider: Decider, rows, t0: float = 0.0) -> list[tuple[int, Event]]:
-    """Feed rows at 10 Hz; return (tick index, event) for every event."""
+def feed(decider: Decider, rows, t0: float = 0.0, step=None) -> list[tuple[int, Event]]:
+    """Feed rows at 10 Hz, each with the same step measures `step`; return (tick index, event) for every event."""
     out = []
     for i, row in enumerate(rows):
-        out.extend((i, e) for e in decider.update(t0 + i * DT, row))
+        out.extend((i, e) for e in decider.update(t0 + i * DT, row, step))
     return out
+
+
+#: Step measures (z, roll, pitch, yaw) of a +0.1 rad roll step, and of its step back.
+ROLL_UP, ROLL_BACK = [0.0, 0.1, 0.0, 0.0], [0.0, -0.1, 0.0, 0.0]
 
 
 def test_four_of_six_does_not_fire():
@@ -200,6 +204,8 @@ def test_invalid_event_rejected(kwargs):
         {"clear_k": 21, "clear_n": 20},
         {"clear_n": 0},
         {"attitude_masks_z": 1},
+        {"return_fraction": 0.0},
+        {"return_fraction": 1.5},
     ],
 )
 def test_invalid_rule_rejected(kwargs):
@@ -266,9 +272,9 @@ def test_z_can_have_its_own_longer_persistence():
 def test_an_offset_fault_stays_latched_through_silence_and_clears_on_the_return_step():
     d = Decider(DecisionRule())
     step = [fault(2, 0.99)] * 30  # 3 s of evidence: the step inside the residual windows
-    events = feed(d, step + [NONE] * 300)  # then 30 s of silence: the offset is still there
+    events = feed(d, step, step=ROLL_UP) + feed(d, [NONE] * 300, t0=3.0)  # then 30 s of silence: the offset stays
     assert [(i, e.event) for i, e in events] == [(4, EventKind.FAULT_DETECTED)] and d.active == {"roll"}
-    back = feed(d, [fault(2, 0.97)] * 30, t0=40.0)  # the sensor steps back: a fresh burst
+    back = feed(d, [fault(2, 0.97)] * 30, t0=40.0, step=ROLL_BACK)  # the sensor steps back: a fresh burst
     assert [(i, e.event, e.fault) for i, e in back] == [(4, EventKind.FAULT_CLEARED, "roll")]  # and no re-detection
     assert back[0][1].confidence == pytest.approx(0.97) and d.active == frozenset()
     again = feed(d, [NONE] * 50 + [fault(2, 0.99)] * 6, t0=50.0)  # a new step after the hold-off: a new fault
@@ -277,9 +283,35 @@ def test_an_offset_fault_stays_latched_through_silence_and_clears_on_the_return_
 
 def test_a_burst_before_the_evidence_went_quiet_does_not_clear():
     d = Decider(DecisionRule())
-    rows = [fault(2, 0.99)] * 10 + [NONE] * 20 + [fault(2, 0.99)] * 10  # quiet for 2 s only (< 3 s)
-    assert [e.event for _, e in feed(d, rows)] == [EventKind.FAULT_DETECTED]
+    events = feed(d, [fault(2, 0.99)] * 10, step=ROLL_UP) + feed(d, [NONE] * 20, t0=1.0)
+    events += feed(d, [fault(2, 0.99)] * 10, t0=3.0, step=ROLL_BACK)  # quiet for 2 s only (< 3 s)
+    assert [e.event for _, e in events] == [EventKind.FAULT_DETECTED]
     assert d.active == {"roll"}
+
+
+@pytest.mark.parametrize("burst", [ROLL_UP, [0.0, -0.04, 0.0, 0.0], [0.0, 0.0, -0.1, 0.0], None])
+def test_a_burst_that_is_no_step_back_does_not_clear(burst) -> None:
+    """Minutes into a latched offset the classifier may burst again; only a step back (opposite sign, at
+    least half the size, on the fault's own sensor) clears it, and a later real one still does."""
+    d = Decider(DecisionRule())
+    feed(d, [fault(2, 0.99)] * 10, step=ROLL_UP)
+    feed(d, [NONE] * 40, t0=1.0)
+    assert feed(d, [fault(2, 0.97)] * 20, t0=5.0, step=burst) == [] and d.active == {"roll"}
+    feed(d, [NONE] * 40, t0=7.0)
+    back = feed(d, [fault(2, 0.97)] * 10, t0=11.0, step=ROLL_BACK)
+    assert [(i, e.event) for i, e in back] == [(4, EventKind.FAULT_CLEARED)] and d.active == frozenset()
+
+
+def test_a_detection_without_step_measures_clears_only_the_persistent_way() -> None:
+    d = Decider(DecisionRule())
+    feed(d, [fault(2, 0.99)] * 10)
+    feed(d, [NONE] * 40, t0=1.0)
+    assert feed(d, [fault(2, 0.97)] * 20, t0=5.0, step=ROLL_BACK) == [] and d.active == {"roll"}
+
+
+def test_wrong_step_length_rejected() -> None:
+    with pytest.raises(ValueError, match="4 entries"):
+        Decider().update(0.0, NONE, [0.0, 0.1])
 
 
 def test_a_persistent_fault_clears_when_its_evidence_is_gone():
@@ -295,8 +327,9 @@ def test_rule_round_trips_through_its_dict():
 
 def test_ticks_without_evidence_are_not_quiet_and_a_reset_needs_fresh_quiet():
     d = Decider(DecisionRule())
-    feed(d, [fault(2, 0.95)] * 10)  # roll detected
-    assert feed(d, [None] * 40 + [fault(2, 0.95)] * 10, t0=1.0) == []  # stale inputs are no quiet
+    feed(d, [fault(2, 0.95)] * 10, step=ROLL_UP)  # roll detected
+    feed(d, [None] * 40, t0=1.0)
+    assert feed(d, [fault(2, 0.95)] * 10, t0=5.0, step=ROLL_BACK) == []  # stale inputs are no quiet
     feed(d, [NONE] * 40, t0=6.0)  # quiet: the next burst would be the return step...
     d.reset()  # ...but a gap or reboot comes first
-    assert feed(d, [fault(2, 0.95)] * 10, t0=11.0) == [] and d.active == {"roll"}
+    assert feed(d, [fault(2, 0.95)] * 10, t0=11.0, step=ROLL_BACK) == [] and d.active == {"roll"}

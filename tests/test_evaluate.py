@@ -36,6 +36,28 @@ def test_summary_arithmetic_against_hand_computed_values():
     assert s["wrong_sensor_alarms"] == 1 and s["isolation_rate_by_sensor"]["z"] == 0.5
 
 
+def test_a_suite_without_fault_free_flights_or_detections_says_so():
+    table = EvaluationReport([fault("z", 0.05, False, None)], 1.0).table()
+    assert "false alarms / hour  no fault-free flights" in table and "None" not in table
+    assert "delay median / p90   no detections" in table
+
+
+def test_a_fault_announced_ok_while_it_lasts_is_a_false_clear():
+    s = EvaluationReport([FlightResult("pitch", "abrupt", 0.1, 600.0, 1800.0, True, 0.5, 0, 0, 1),
+                          fault("roll", 0.1, True, 0.4)], 1.0).summary
+    assert s["false_clears"] == 1
+
+
+def test_the_long_suite_holds_half_hour_flights_at_three_rates_with_faults_that_stay():
+    specs = suite_specs("long")
+    faulty = [s for s in specs if s.sensor is not None]
+    assert {s.scenario.duration_s for s in specs} == {1800.0} and {s.scenario.rate_hz for s in specs} == {10, 20, 50}
+    assert {(s.sensor, s.scenario.rate_hz) for s in faulty} == {(x, r) for x in ("z", "roll", "pitch", "yaw")
+                                                              for r in (10, 20, 50)}
+    assert all(f.end_s is None and f.onset_s <= 900.0 for s in faulty for f in s.scenario.faults)
+    assert sum(s.scenario.duration_s for s in specs if s.sensor is None) == 3 * 3600.0
+
+
 def test_a_folder_of_scenario_files_is_a_suite(tmp_path: Path):
     (tmp_path / "a.json").write_text(EXAMPLE_SCENARIO)
     data = json.loads(EXAMPLE_SCENARIO)

@@ -114,9 +114,29 @@ def test_identify_sim_paper_short_flight_and_table() -> None:
     table = report.table()
     for name, (est, val) in PAPER_FIT.items():
         line = next(row for row in table.splitlines() if row.startswith(name + " "))
-        assert f"{est:.2f}" in line and f"{val:.2f}" in line
-        assert f"{report.fit_validation[name]:.2f}" in line
-        assert line.endswith("m" if name == "z" else "rad")
+        assert line.split()[-3:] == [f"{report.fit_validation[name]:.2f}", f"{est:.2f}", f"{val:.2f}"]
+        # what detection uses comes first: the residual RMS with its unit, then the horizon fit
+        unit = "m" if name == "z" else "rad"
+        assert line.split()[1:4] == [f"{report.residual_rms[name]:.3g}", unit,
+                                     f"{report.fit_horizon_validation[name]:.2f}"]
+    assert "Free-run fit below" not in table  # calm, noise-free: nothing to explain
+
+
+def test_a_poor_free_run_fit_in_wind_is_explained(tmp_path: Path) -> None:
+    windy = scenario(duration_s=240, seed=3, reference=QUICK_REFERENCES["random"],
+                     noise_std={"z": 0.01, "roll": 0.003, "pitch": 0.003, "yaw": 0.003},
+                     wind={"force_std_n": 0.2, "torque_std_nm": 0.002, "corr_time_s": 2.0})
+    tlog = tmp_path / "windy.tlog"
+    write_tlog(simulate(windy), tlog)
+    result = run("identify", str(tlog), "--out", str(tmp_path / "hw"), "--max-nfev", "2")
+    assert result.exit_code == 0, result.output
+    report = json.loads((tmp_path / "hw" / "identify.json").read_text())
+    poor = [o for o in OUTPUTS if report["fit"]["validation"][o] < 50.0]
+    assert poor, report["fit"]  # the premise: free run cannot follow a windy flight
+    note = next(line for line in result.stdout.splitlines() if line.startswith("Free-run fit below 50 %"))
+    assert f"({', '.join(poor)};" in note and "says nothing about detection" in note
+    # and where to go from here: the folder is not a detector yet, the command that completes it is named
+    assert f"`quadfdi train --hw {tmp_path / 'hw'} --out MODEL`" in result.stderr
 
 
 def test_identify_flights_splits_each_flight(tmp_path: Path) -> None:

@@ -1,0 +1,54 @@
+"""`quadfdi identify` writes a step towards a detector, and `quadfdi train --hw` completes it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from conftest import scenario
+from quadfdi.daemon.cli import main
+from quadfdi.models.bundle import Bundle
+from quadfdi.models.errors import ModelFileError
+from quadfdi.models.flight import Flight
+from quadfdi.models.identify import identify_flights
+from quadfdi.sim.run import simulate
+from quadfdi.sim.scenario import QUICK_REFERENCES
+
+
+@pytest.fixture(scope="module")
+def identified(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    flight = Flight.from_log(simulate(scenario(duration_s=200, seed=1, reference=QUICK_REFERENCES["paper"])))
+    out = tmp_path_factory.mktemp("ident") / "hw"
+    identify_flights([flight], max_nfev=2).save(out)
+    return out
+
+
+def test_an_identify_folder_used_as_a_model_names_the_command_that_completes_it(identified: Path) -> None:
+    with pytest.raises(ModelFileError, match=r"from `quadfdi identify`, not yet a detector .*"
+                                             rf"`quadfdi train --hw {identified} --out MODEL`"):
+        Bundle.load(identified)
+    result = CliRunner().invoke(main, ["replay", str(identified / "hw.npz"), "--model", str(identified)])
+    assert result.exit_code == 2 and "not yet a detector" in result.stderr and "Traceback" not in result.output
+
+
+@pytest.mark.slow
+def test_train_with_an_identified_model_gives_a_detector_on_that_model(identified: Path, tmp_path: Path) -> None:
+    out = tmp_path / "model"
+    result = CliRunner().invoke(main, ["train", "--hw", str(identified), "--out", str(out), "--fault-flights", "8",
+                                       "--free-flights", "2", "--json"])
+    assert result.exit_code == 0, result.output
+    assert "using the given Hammerstein-Wiener model" in result.stderr
+    bundle = Bundle.load(out)
+    assert bundle.info["hw_model"] == "given"
+    assert (out / "hw.npz").read_bytes() == (identified / "hw.npz").read_bytes()
+
+
+def test_train_refuses_a_missing_or_foreign_hw_model(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not an npz")
+    for path, fragment in ((tmp_path / "nowhere", "no such file"), (junk, "not a Hammerstein-Wiener .npz file")):
+        result = CliRunner().invoke(main, ["train", "--hw", str(path), "--out", str(tmp_path / "m")])
+        assert result.exit_code == 2 and fragment in result.stderr and "Traceback" not in result.output
+        assert not (tmp_path / "m").exists()
