@@ -229,7 +229,7 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
         flights = []
         for path in data:
             progress(f"reading {path}")
-            for sysid, flight in controlled_flights(path).items():
+            for sysid, flight in controlled_flights(path, on_damage=lambda note: progress(note.message)).items():
                 span = float(np.sum(np.diff(flight.t)[~flight.reset[1:]])) if flight.n > 1 else 0.0
                 progress(f"{path}: sysid {sysid}: {flight.n} ticks, {span:.1f} s at {flight.rate_hz:.1f} Hz")
                 flights.append(flight)

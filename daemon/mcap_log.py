@@ -16,7 +16,8 @@ JSON holds only valid JSON: a non-finite float is written as null. Each schema g
 Chunks are zstd-compressed and closed when they reach `chunk_size` or, at the next write, once `flush_s`
 has passed since the last one closed; every closed chunk goes to the file at once. A SIGKILL so loses
 only the open chunk (at most ~`flush_s` of data), and `read_mcap` reads such a file up to its last whole
-record. A disk error stops the log (recorded in `McapLog.error`), never the caller.
+record; it also skips damaged chunks and reads on, reporting both as Damage notes (`daemon/damage.py`).
+A disk error stops the log (recorded in `McapLog.error`), never the caller.
 """
 
 from __future__ import annotations
@@ -25,11 +26,12 @@ import io
 import itertools
 import json
 import math
+import mmap
 import os
 import struct
 import time
 from collections.abc import Callable, Collection, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime
 from enum import IntEnum
 from pathlib import Path
@@ -39,14 +41,16 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk
+from mcap.records import Channel, Chunk, MessageIndex
 from mcap.records import Message as McapMessage
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import CRCValidationError, breakup_chunk
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from quadfdi.models.classifier import CLASSES
 from quadfdi.sim.plant import OUTPUTS
+
+from .damage import Damage, DamageKind, OnDamage
 
 RAW_TOPIC = "/mavlink/raw"
 MAVLINK_PREFIX = "/mavlink/"
@@ -508,23 +512,43 @@ class RotatingLog:
         self.current.close()
 
 
-# --- reading, also a file cut short by a crash (no summary, no footer, maybe a torn last record) ---
+# --- reading: every intact record, also of a file cut short by a crash or damaged in places ---
+#
+# mcap's StreamReader stops at the first damaged record (its generator ends with the exception) and gives no
+# byte offsets, so the records are framed here (opcode, length) and parsed with mcap's own record classes
+# and `breakup_chunk` (which checks each chunk's CRC). As `mcap recover` does, a record that does not parse
+# (a chunk failing its CRC, say) is skipped and reading goes on after it; where the framing itself is
+# damaged, reading goes on at the next intact chunk (one whose CRC checks out). What was skipped, and how a
+# file ends short of a whole one, is told to `on_damage` as Damage notes.
+
+#: Bytes of a chunk record's body before its data: start and end time, uncompressed size and CRC, the
+#: compression's length (for an empty name) and the data's length.
+_CHUNK_HEAD = 8 + 8 + 8 + 4 + 4 + 8
+_DATA_END = _RECORD_HEAD.pack(Opcode.DATA_END, 4)
+_DAY_NS = 86_400 * 10**9
 
 
-def _whole_records(fh: BinaryIO) -> Iterator[tuple[int, int, bytes]]:
-    """(offset, opcode, body) of each record from the current position on, up to the first one cut short."""
-    size = os.fstat(fh.fileno()).st_size
-    pos = fh.tell()
-    while pos + _RECORD_HEAD.size <= size:
-        opcode, length = _RECORD_HEAD.unpack(fh.read(_RECORD_HEAD.size))
-        if length > size - pos - _RECORD_HEAD.size:
-            return
-        yield pos, opcode, fh.read(length)
-        pos += _RECORD_HEAD.size + length
+def _known_opcode(opcode: int) -> bool:
+    """Whether a data section may hold a record of this opcode: the specification's or a private one."""
+    return 0x01 <= opcode <= 0x0F or opcode >= 0x80
+
+
+def _kind(opcode: int) -> str:
+    return Opcode(opcode).name.lower().replace("_", " ") if 0x01 <= opcode <= 0x0F else f"0x{opcode:02x}"
+
+
+def _frame(data: mmap.mmap, pos: int, limit: int) -> tuple[int, int] | None:
+    """(opcode, end offset) of the record at `pos` when a whole one of a known opcode starts there and ends by
+    `limit`, else None."""
+    if pos + _RECORD_HEAD.size > limit:
+        return None
+    opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+    end = pos + _RECORD_HEAD.size + length
+    return (opcode, end) if _known_opcode(opcode) and end <= limit else None
 
 
 def _parse(opcode: int, body: bytes) -> list[Channel | McapMessage]:
-    """The channels and messages in one whole data-section record (a chunk holds many)."""
+    """The channels and messages in one whole data-section record (a chunk holds many); raises on damage."""
     stream = ReadDataStream(io.BytesIO(body))
     if opcode == Opcode.CHUNK:
         records = breakup_chunk(Chunk.read(stream), validate_crc=True)
@@ -536,57 +560,196 @@ def _parse(opcode: int, body: bytes) -> list[Channel | McapMessage]:
     return []
 
 
-def _records(path: Path, position: Callable[[int], Any] | None = None) -> Iterator[Channel | McapMessage]:
-    """Channels and messages of the data section in file order; McapError for a file that does not start
-    as MCAP, or a whole record that does not decode. `position` is told each record's end offset."""
+def _why(opcode: int, body: bytes, exc: Exception) -> str:
+    """Why a record was skipped; for a chunk, with the log time its messages span where its header says."""
+    why = (f"{_kind(opcode)} fails its CRC check" if isinstance(exc, CRCValidationError)
+           else f"{_kind(opcode)} record does not decode: {exc or type(exc).__name__}")
+    if opcode == Opcode.CHUNK and len(body) >= _CHUNK_HEAD:
+        start, end = struct.unpack_from("<QQ", body)
+        if 0 <= end - start < _DAY_NS:  # the header is not damaged too
+            why += f", its messages spanning {(end - start) * 1e-9:.1f} s of log time"
+    return why
+
+
+def _intact_chunk(data: mmap.mmap, pos: int, limit: int) -> bool:
+    """Whether a chunk whose CRC checks out starts at `pos` (a place to go on reading after damage)."""
+    frame = _frame(data, pos, limit)
+    if frame is None or frame[0] != Opcode.CHUNK or frame[1] - pos - _RECORD_HEAD.size < _CHUNK_HEAD:
+        return False
+    body = data[pos + _RECORD_HEAD.size:frame[1]]
+    if struct.unpack_from("<I", body, 24)[0] == 0:  # a chunk without a CRC: these bytes could be anything
+        return False
+    try:
+        _parse(Opcode.CHUNK, body)
+    except Exception:  # noqa: BLE001 - not a chunk after all
+        return False
+    return True
+
+
+def _next_chunk(data: mmap.mmap, start: int, limit: int) -> int | None:
+    """Offset of the first intact chunk between `start` and `limit`, None if there is none."""
+    pos = data.find(b"\x06", start, limit)
+    while pos != -1:
+        if _intact_chunk(data, pos, limit):
+            return pos
+        pos = data.find(b"\x06", pos + 1, limit)
+    return None
+
+
+def _data_end(data: mmap.mmap) -> int | None:
+    """Where the data section ends in a finished file (its footer whole): the offset of its data-end record,
+    or of the summary or footer that follows; None for a file that does not end in a footer."""
+    footer = len(data) - len(MAGIC) - _FOOTER_SIZE
+    if footer < len(MAGIC) or data[len(data) - len(MAGIC):] != MAGIC:
+        return None
+    opcode, length, summary_start = struct.unpack_from("<BQQ", data, footer)
+    if opcode != Opcode.FOOTER or length != _FOOTER_SIZE - _RECORD_HEAD.size:
+        return None
+    stop = summary_start if 0 < summary_start < footer else footer
+    return stop - len(_DATA_END) - 4 if data[stop - len(_DATA_END) - 4:stop - 4] == _DATA_END else stop
+
+
+def _cut(data: mmap.mmap, pos: int) -> str:
+    """What the bytes from `pos` to the end of a file cut short are."""
+    rest = len(data) - pos
+    if not data[pos:].strip(b"\0"):
+        return f"its last {rest} bytes are zeros, never written"
+    if rest < _RECORD_HEAD.size:
+        return f"a record header cut after {rest} bytes; no summary or footer"
+    opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+    if not _known_opcode(opcode):
+        return f"its last {rest} bytes are no MCAP record; no summary or footer"
+    return f"a {_kind(opcode)} record of {_RECORD_HEAD.size + length} bytes cut after {rest}; no summary or footer"
+
+
+def _end_note(name: str, data: mmap.mmap, pos: int, stop: int | None) -> Damage | None:
+    """The note on how the data section ends at `pos`, where reading stopped: None for a finished file
+    read to its data end (`stop`), else damage up to its summary, a cut, or an unfinished file."""
+    if stop is not None:
+        return None if pos == stop else Damage(name, DamageKind.DAMAGED, pos, stop, "no MCAP record up to the "
+                                               "summary", size=stop - pos)
+    if pos < len(data):
+        return Damage(name, DamageKind.TRUNCATED, pos, len(data), _cut(data, pos), size=len(data) - pos)
+    return Damage(name, DamageKind.UNFINISHED, pos, pos,
+                  "its writer was stopped before it finished: killed, crashed, or still writing")
+
+
+def _records(path: Path, position: Callable[[int], Any] | None,
+             on_damage: OnDamage) -> Iterator[tuple[int, Channel | McapMessage]]:
+    """(record offset, record) of each channel and message of the data section in file order, from every
+    intact record; the rest goes to `on_damage`. McapError for a file that does not start as MCAP (magic
+    and header). `position` is told each record's end offset."""
+    name = str(path)
     with open(path, "rb") as fh:
         if fh.read(len(MAGIC)) != MAGIC:
             raise McapError("no MCAP magic at the start")
-        records = _whole_records(fh)
-        first = next(records, None)
-        if first is None or first[1] != Opcode.HEADER:
-            raise McapError("no header record after the magic")
-        for offset, opcode, body in records:
-            if opcode in (Opcode.DATA_END, Opcode.FOOTER):
-                return
-            if position is not None:
-                position(offset + _RECORD_HEAD.size + len(body))
-            try:
-                parsed = _parse(opcode, body)
-            except Exception as exc:  # bytes that are not what the record says: struct, zstd, lz4, UTF-8, CRC
-                raise McapError(f"damaged record at byte {offset}: {exc or type(exc).__name__}") from None
-            yield from parsed
+        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            stop = _data_end(data)
+            limit = len(data) if stop is None else stop
+            header = _frame(data, len(MAGIC), limit)
+            if header is None or header[0] != Opcode.HEADER:
+                raise McapError("no header record after the magic")
+            pos = header[1]
+            lost: Damage | None = None  # the record skipped last, while the message indexes after it are counted
+            while True:
+                frame = _frame(data, pos, limit)
+                if lost is not None and (frame is None or frame[0] != Opcode.MESSAGE_INDEX):
+                    on_damage(lost)
+                    lost = None
+                if frame is None:
+                    nxt = _next_chunk(data, pos + 1, limit)
+                    if nxt is None:
+                        break
+                    on_damage(Damage(name, DamageKind.DAMAGED, pos, nxt, "no MCAP record there; read on at the "
+                                     "next intact chunk", size=nxt - pos))
+                    pos = nxt
+                    continue
+                opcode, end = frame
+                if opcode in (Opcode.DATA_END, Opcode.FOOTER):
+                    return
+                if position is not None:
+                    position(end)
+                body = data[pos + _RECORD_HEAD.size:end]
+                if lost is not None:
+                    lost = _count_lost(lost, body)
+                else:
+                    try:
+                        parsed = _parse(opcode, body)
+                    except Exception as exc:  # noqa: BLE001 - bytes that are not what the record says
+                        lost = Damage(name, DamageKind.DAMAGED, pos, end, _why(opcode, body, exc), size=end - pos)
+                        parsed = []
+                    for record in parsed:
+                        yield pos, record
+                pos = end
+            note = _end_note(name, data, pos, stop)
+            if note is not None:
+                on_damage(note)
 
 
-def read_mcap(path: str | Path, topics: Collection[str] | None = None,
-              position: Callable[[int], Any] | None = None) -> Iterator[tuple[Channel, McapMessage]]:
-    """(channel, message) for every message on `topics` (all by default) in file order, of a whole file
-    or one cut short by a crash: reading stops quietly after the last whole record. Raises McapError
-    (without the path) for a file that is not MCAP or is damaged before its end, OSError when unreadable."""
+def _count_lost(lost: Damage, index: bytes) -> Damage:
+    """The note of a skipped chunk with the messages one of its message indexes lists added."""
+    try:
+        entries = len(MessageIndex.read(ReadDataStream(io.BytesIO(index))).records)
+    except Exception:  # noqa: BLE001 - a damaged index leaves the count as it was
+        return lost
+    return replace(lost, messages_lost=(lost.messages_lost or 0) + entries)
+
+
+def _ignore(_damage: Damage) -> None:
+    """The default `on_damage`: a caller that does not ask is not told."""
+
+
+def _summary_channels(path: Path) -> dict[int, Channel]:
+    """The channels in a finished file's summary; none for a file without one or with a damaged one."""
+    try:
+        with open(path, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+    except Exception:  # noqa: BLE001 - a missing or damaged summary only means no channels from it
+        return {}
+    return {} if summary is None else dict(summary.channels)
+
+
+def read_mcap(path: str | Path, topics: Collection[str] | None = None, position: Callable[[int], Any] | None = None,
+              on_damage: OnDamage | None = None) -> Iterator[tuple[Channel, McapMessage]]:
+    """(channel, message) for every message on `topics` (all by default) in file order, from every intact
+    record: a file cut short by a crash, or with damaged chunks, gives what it still holds, and `on_damage`
+    (default: nobody) is told a Damage note for each stretch skipped and for an end short of a whole file.
+    A channel whose definition was lost is taken from the summary where there is one. Raises McapError
+    (without the path) for a file that does not start as MCAP, OSError when unreadable."""
+    path = Path(path)
+    note = on_damage or _ignore
     channels: dict[int, Channel] = {}
-    for record in _records(Path(path), position):
+    summary: dict[int, Channel] | None = None  # read when a message's channel was not defined before it
+    orphans: dict[int, list[int]] = {}  # channel id -> offsets of the records of its messages
+    for offset, record in _records(path, position, note):
         if isinstance(record, Channel):
             channels[record.id] = record
             continue
         channel = channels.get(record.channel_id)
         if channel is None:
-            raise McapError(f"message on channel {record.channel_id}, which was never defined")
+            summary = _summary_channels(path) if summary is None else summary
+            channel = summary.get(record.channel_id)
+            if channel is None:
+                orphans.setdefault(record.channel_id, []).append(offset)
+                continue
+            channels[channel.id] = channel
         if topics is None or channel.topic in topics:
             yield channel, record
+    if orphans:
+        offsets = [o for found in orphans.values() for o in found]
+        ids = ", ".join(str(i) for i in sorted(orphans))
+        note(Damage(str(path), DamageKind.LOST_CHANNEL, min(offsets), max(offsets),
+                    f"on channel {ids}, defined nowhere in the file (lost with a damaged chunk)",
+                    messages_lost=len(offsets)))
 
 
-def mcap_topics(path: str | Path) -> list[str]:
-    """The sorted channel topics of an MCAP file: from its summary, or (a file cut short, or written
-    without one) from a scan of its whole records. Raises as `read_mcap`."""
+def mcap_topics(path: str | Path, on_damage: OnDamage | None = None) -> list[str]:
+    """The sorted channel topics of an MCAP file: from its summary or (a file cut short, or written without
+    one, or with a damaged one) from a scan of its intact records, whose Damage notes go to `on_damage`.
+    Raises as `read_mcap`."""
     path = Path(path)
-    with open(path, "rb") as fh:
-        size = fh.seek(0, io.SEEK_END)
-        if size >= 2 * len(MAGIC) + _FOOTER_SIZE:
-            fh.seek(-(_FOOTER_SIZE + len(MAGIC)), io.SEEK_END)
-            tail = fh.read()
-            if tail[0] == Opcode.FOOTER and tail.endswith(MAGIC):
-                fh.seek(0)
-                summary = make_reader(fh).get_summary()
-                if summary is not None:
-                    return sorted({c.topic for c in summary.channels.values()})
-    return sorted({r.topic for r in _records(path) if isinstance(r, Channel)})
+    channels = _summary_channels(path)
+    if not channels:
+        scan = _records(path, None, on_damage or _ignore)
+        return sorted({r.topic for _, r in scan if isinstance(r, Channel)})
+    return sorted({c.topic for c in channels.values()})

@@ -173,7 +173,8 @@ def replay(bundle: Bundle, source: Iterable[Message], *, on_event: Callable[[Eve
            log: McapLog | None = None, progress: TextIO | None = None) -> ReplaySummary:
     """Every message of a recorded flight through a fresh Monitor, as fast as the CPU goes. With a
     `progress` stream, a bar (for sources that know how far through their file they are) is
-    redrawn there every PROGRESS_S while the replay takes longer than that."""
+    redrawn there every PROGRESS_S while the replay takes longer than that. The summary carries the
+    Damage notes of a file source (a file cut short or damaged, read anyway)."""
     monitor = Monitor(bundle, log=log, on_event=on_event)
     start = last = time.perf_counter()
     fraction = getattr(source, "fraction", None)
@@ -190,7 +191,9 @@ def replay(bundle: Bundle, source: Iterable[Message], *, on_event: Callable[[Eve
         monitor.close()
     if drawn:
         progress.write("\r" + _bar(1.0 if fraction else None, monitor.messages, time.perf_counter() - start) + "\n")
-    return monitor.summary(time.perf_counter() - start)
+    summary = monitor.summary(time.perf_counter() - start)
+    summary.damage = [note.to_dict() for note in getattr(source, "damage", ())]  # a file source's notes
+    return summary
 
 
 def _bar(fraction: float | None, messages: int, seconds: float, width: int = 30) -> str:

@@ -6,9 +6,12 @@ seconds and a decoded pymavlink message. Corrupt packets (BAD_DATA) are skipped,
 - TlogSource: a ground station's .tlog (records of an 8-byte big-endian microsecond timestamp and
   one raw MAVLink 1 or 2 packet); resynchronises byte by byte over garbage, stops at a torn tail.
 - McapSource: an MCAP file whose channel `/mavlink/raw` carries raw MAVLink packet bytes; log_time
-  (ns) becomes t_recv.
+  (ns) becomes t_recv. Skips damaged chunks, stops at a torn tail.
 - SimulatorSource: a scenario flown in-process by the simulator (what `quadfdi sim` would send).
 - MemorySource: a list of messages, for tests.
+
+Both file sources keep, in `damage`, a Damage note (`daemon/damage.py`) for each thing they read past
+in their latest reading: a file cut short, bytes or chunks skipped.
 
 `open_source(path)` picks the reader by content (MCAP magic, else a tlog whose first records decode,
 else a scenario .json) and refuses anything else with a DataError that names the file. `flights_from_source` aligns a
@@ -33,6 +36,8 @@ from quadfdi.models.errors import DataError
 from quadfdi.models.flight import Flight
 from quadfdi.sim.errors import unreadable
 from quadfdi.sim.scenario import Scenario, load_scenario
+
+from .damage import Damage, DamageKind, OnDamage
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 MCAP_TOPIC = "/mavlink/raw"
@@ -137,15 +142,21 @@ def _decode(mav: mavlink.MAVLink, packet: bytes | bytearray) -> Any | None:
         return None
 
 
-def _tlog_records(data: Iterator[bytes]) -> Iterator[Message]:
-    """Decode tlog records from consecutive chunks of the file."""
+def _tlog_records(data: Iterator[bytes], name: str, on_damage: OnDamage) -> Iterator[Message]:
+    """Decode tlog records from consecutive chunks of the file `name`. Bytes that are not whole records are
+    skipped one by one; at the end `on_damage` is told one note for all such stretches, and one for a torn end."""
     mav = _parser()
     buf = bytearray()
     i = 0
+    base = 0  # file offset of buf[0]
     eof = False
+    skip: int | None = None  # file offset where the stretch being skipped began
+    skip_zeros = 0  # zero bytes in it so far
+    stretches = skipped = zeros = first = last = 0  # the stretches skipped before a whole record
     while True:
         if not eof and len(buf) - i < _STAMP + _MAX_PACKET:
             del buf[:i]
+            base += i
             i = 0
             chunk = next(data, b"")
             if chunk:
@@ -153,27 +164,43 @@ def _tlog_records(data: Iterator[bytes]) -> Iterator[Message]:
                 continue
             eof = True
         if len(buf) - i < _STAMP + 3:
-            return
+            break
         length = packet_length(buf, i + _STAMP)
         end = i + _STAMP + length
-        if length == 0 or end > len(buf):  # no start marker, or a torn last record: resynchronise
-            i += 1
-            continue
-        msg = _decode(mav, buf[i + _STAMP:end])
+        # no start marker, a torn last record or one that does not decode: resynchronise
+        msg = None if length == 0 or end > len(buf) else _decode(mav, buf[i + _STAMP:end])
         if msg is None:
+            if skip is None:
+                skip, skip_zeros = base + i, 0
+            skip_zeros += buf[i] == 0
             i += 1
             continue
+        if skip is not None:
+            first = first if stretches else skip
+            stretches, skipped, zeros, last = stretches + 1, skipped + base + i - skip, zeros + skip_zeros, base + i
+            skip = None
         t = int.from_bytes(buf[i:i + _STAMP], "big") * 1e-6
         msg._timestamp = t
         yield Message(t, msg)
         i = end
+    if stretches:
+        why = ("zeros, never written" if zeros == skipped else
+               "not whole tlog records: damaged bytes, or packets this dialect does not decode")
+        on_damage(Damage(name, DamageKind.DAMAGED, first, last, why, size=skipped, places=stretches))
+    tail, size = (base + i if skip is None else skip), base + len(buf)
+    if tail < size:
+        zero = (skip is None or skip_zeros == base + i - skip) and not buf[i:].strip(b"\0")
+        why = f"its last {size - tail} bytes are {'zeros, never written' if zero else 'no whole record'}"
+        on_damage(Damage(name, DamageKind.TRUNCATED, tail, size, why, size=size - tail))
 
 
-class _FileProgress:
-    """How far through its file a file source has read (for a progress bar)."""
+class _FileSource:
+    """A source that reads a file: how far through it has read (for a progress bar), and the Damage notes
+    of its latest reading (a file cut short or damaged in places, read anyway)."""
 
     path: Path
     bytes_read: int = 0
+    damage: list[Damage]
 
     def fraction(self) -> float:
         """Share of the file read so far, 0..1."""
@@ -187,11 +214,12 @@ class _FileProgress:
         self.bytes_read = offset
 
 
-class TlogSource(_FileProgress):
+class TlogSource(_FileSource):
     """A .tlog file; each iteration reads it afresh."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        self.damage = []
 
     def _chunks(self) -> Iterator[bytes]:
         with open(self.path, "rb") as fh:
@@ -201,8 +229,9 @@ class TlogSource(_FileProgress):
 
     def __iter__(self) -> Iterator[Message]:
         self.bytes_read = 0
+        self.damage = []
         try:
-            yield from _tlog_records(self._chunks())
+            yield from _tlog_records(self._chunks(), str(self.path), self.damage.append)
         except OSError as exc:
             raise DataError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
 
@@ -210,15 +239,17 @@ class TlogSource(_FileProgress):
         return f"TlogSource({str(self.path)!r})"
 
 
-class McapSource(_FileProgress):
+class McapSource(_FileSource):
     """The raw MAVLink packets on channel `topic` of an MCAP file; each iteration reads it afresh.
 
     A file cut short (the daemon killed while logging: no summary, maybe a torn last chunk) gives the
-    messages of its whole chunks and ends there."""
+    messages of its whole chunks and ends there; a damaged chunk is skipped and reading goes on after it.
+    Both are noted in `damage`."""
 
     def __init__(self, path: str | Path, topic: str = MCAP_TOPIC) -> None:
         self.path = Path(path)
         self.topic = topic
+        self.damage = []
 
     def __iter__(self) -> Iterator[Message]:
         from mcap.exceptions import McapError
@@ -227,8 +258,10 @@ class McapSource(_FileProgress):
 
         mav = _parser()
         self.bytes_read = 0
+        self.damage = []
         try:
-            for _channel, record in read_mcap(self.path, topics=(self.topic,), position=self._at):
+            for _channel, record in read_mcap(self.path, topics=(self.topic,), position=self._at,
+                                              on_damage=self.damage.append):
                 t = record.log_time * 1e-9
                 for msg in mav.parse_buffer(bytes(record.data)) or ():
                     if msg.get_type() == "BAD_DATA":
@@ -240,11 +273,12 @@ class McapSource(_FileProgress):
         except (McapError, EOFError, ValueError, KeyError, IndexError) as exc:
             raise DataError(f"{self.path}: corrupt MCAP file: {exc or type(exc).__name__}") from None
 
-    def topics(self) -> list[str]:
-        """The channel topics, from the file's summary or, for a file cut short, a scan of its records."""
+    def topics(self, on_damage: OnDamage | None = None) -> list[str]:
+        """The channel topics, from the file's summary or, for a file cut short, a scan of its records
+        (whose Damage notes go to `on_damage`)."""
         from quadfdi.daemon.mcap_log import mcap_topics
 
-        return mcap_topics(self.path)
+        return mcap_topics(self.path, on_damage)
 
     def __repr__(self) -> str:
         return f"McapSource({str(self.path)!r}, topic={self.topic!r})"
@@ -286,12 +320,17 @@ def open_source(path: str | Path) -> Source:
         raise DataError(f"{path}: empty file, not a MAVLink log")
     if head.startswith(MCAP_MAGIC):
         source = McapSource(path)
+        damage: list[Damage] = []
         try:
-            topics = source.topics()
+            topics = source.topics(damage.append)
         except Exception as exc:  # the mcap reader raises many kinds on a damaged file
             raise DataError(f"{path}: corrupt MCAP file: {exc or type(exc).__name__}") from None
-        if topics and MCAP_TOPIC not in topics:
-            raise DataError(f"{path}: MCAP file without a {MCAP_TOPIC} channel (has: {', '.join(topics)})")
+        damaged = [d for d in damage if d.kind is DamageKind.DAMAGED]
+        if MCAP_TOPIC not in topics and (topics or damaged):  # (a file with no channel yet is only empty)
+            lost = (f"; it may have been defined in the damaged bytes {damaged[0].offset}-{damaged[0].end} "
+                    f"({damaged[0].reason})") if damaged else ""
+            raise DataError(f"{path}: MCAP file without a {MCAP_TOPIC} channel (has: {', '.join(topics) or 'none'})"
+                            f"{lost}")
         return source
     if path.suffix.lower() == ".mcap":
         raise DataError(f"{path}: not an MCAP file (no MCAP magic at the start)")
@@ -325,15 +364,19 @@ _INPUT_MESSAGES = {InputSource.ACTUATOR_CONTROL_TARGET: "ACTUATOR_CONTROL_TARGET
                    InputSource.SERVO_OUTPUT_RAW: "SERVO_OUTPUT_RAW"}
 
 
-def controlled_flights(path: str | Path) -> dict[int, Flight]:
+def controlled_flights(path: str | Path, on_damage: OnDamage | None = None) -> dict[int, Flight]:
     """The flights of a file's vehicles that send control inputs at the tick rate, for identification.
 
     Inputs are ACTUATOR_CONTROL_TARGET where a vehicle sends them at the tick rate, else SERVO_OUTPUT_RAW
     (through the simulator's mixer); the altitude is the message present in most ticks (ties in the order
     ALTITUDE, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, VFR_HUD). Ticks before the first and after the
-    last complete one are cut off. DataError naming the file when no vehicle qualifies."""
+    last complete one are cut off. `on_damage` is told the file's Damage notes once it has been read.
+    DataError naming the file when no vehicle qualifies."""
     path = Path(path)
-    source = MemorySource(open_source(path), name=str(path))
+    reader = open_source(path)
+    source = MemorySource(reader, name=str(path))
+    for note in getattr(reader, "damage", ()) if on_damage is not None else ():
+        on_damage(note)
     if not source.messages:
         raise DataError(f"{path}: no MAVLink messages could be decoded")
     aligners = {(inp, alt): Aligner(altitude=alt, inputs=inp) for inp in InputSource for alt in AltitudeSource}

@@ -20,6 +20,10 @@ class ReplaySummary:
     messages: int = 0
     wall_s: float = 0.0
     vehicles: dict[int, dict[str, Any]] = field(default_factory=dict)
+    #: What was wrong with the file that was read anyway, as the readers' Damage notes' `to_dict()`
+    #: (kind "truncated", "unfinished", "damaged" or "lost_channel", byte offsets, a one-line "message");
+    #: empty for a whole file.
+    damage: list[dict[str, Any]] = field(default_factory=list)
 
     @classmethod
     def of(cls, pipeline: Pipeline, messages: int, wall_s: float) -> ReplaySummary:
@@ -39,17 +43,20 @@ class ReplaySummary:
                 if e["event"] == EventKind.FAULT_DETECTED.value]
 
     def warnings(self) -> list[str]:
-        """One line per vehicle the model does not apply to, and for a file with no vehicle."""
+        """One line per damage note of the file, per vehicle the model does not apply to, and for a file
+        with no vehicle."""
+        notes = [d["message"] for d in self.damage]
         if not self.vehicles:
-            return ["no vehicle sent ATTITUDE: nothing to check"]
-        return [f"sysid {s}: model does not apply: {v['not_applicable']}; no fault can be raised"
-                for s, v in self.vehicles.items() if v["not_applicable"]]
+            return [*notes, "no vehicle sent ATTITUDE: nothing to check"]
+        return notes + [f"sysid {s}: model does not apply: {v['not_applicable']}; no fault can be raised"
+                        for s, v in self.vehicles.items() if v["not_applicable"]]
 
     def to_dict(self) -> dict[str, Any]:
         """The summary as JSON-able data."""
         return {"messages": self.messages, "wall_s": round(self.wall_s, 3),
                 "vehicles": {str(k): v for k, v in self.vehicles.items()},
-                "faults_found": [{"sysid": s, "fault": f, "t": t} for s, f, t in self.faults_found()]}
+                "faults_found": [{"sysid": s, "fault": f, "t": t} for s, f, t in self.faults_found()],
+                "damage": self.damage}
 
     def table(self) -> str:
         """The summary as a small table: flight time, messages, ticks, faults found."""
