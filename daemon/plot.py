@@ -24,6 +24,7 @@ from quadfdi.models.decision import DecisionRule
 from quadfdi.sim.errors import QuadfdiError, unreadable
 from quadfdi.sim.plant import OUTPUTS
 
+from .damage import OnDamage
 from .mcap_log import ALERTS_TOPIC, CLASSIFICATION_TOPIC, RESIDUALS_TOPIC, read_mcap
 
 if TYPE_CHECKING:
@@ -95,15 +96,17 @@ def _sysid(path: Path, topic: str, body: dict[str, Any]) -> int:
     return sysid
 
 
-def load_run(path: str | Path) -> dict[int, VehicleRun]:
-    """Every vehicle with residuals in a run's MCAP log (also one cut short by a crash), by sysid; alerts
-    are attributed by their `name` ("quadfdi sysid N") and placed at their publish time (flight time)."""
+def load_run(path: str | Path, on_damage: OnDamage | None = None) -> dict[int, VehicleRun]:
+    """Every vehicle with residuals in a run's MCAP log (also one cut short by a crash or with damaged
+    chunks, whose Damage notes go to `on_damage`), by sysid; alerts are attributed by their `name`
+    ("quadfdi sysid N") and placed at their publish time (flight time)."""
     path = Path(path)
     runs: dict[int, VehicleRun] = {}
     probas: dict[int, list[tuple[float, ...]]] = {}
     alerts: dict[int, list[Alert]] = {}
     try:
-        for channel, message in read_mcap(path, (RESIDUALS_TOPIC, CLASSIFICATION_TOPIC, ALERTS_TOPIC)):
+        for channel, message in read_mcap(path, (RESIDUALS_TOPIC, CLASSIFICATION_TOPIC, ALERTS_TOPIC),
+                                          on_damage=on_damage):
             body = _body(path, channel.topic, message.data)
             if channel.topic == ALERTS_TOPIC:
                 match = _ALERT_SYSID.search(str(body.get("name", "")))
@@ -205,12 +208,13 @@ def _to_stderr(line: str) -> None:
 def plot_run(path: str | Path, out: str | Path, sysid: int | None = None, *,
              warn: Callable[[str], object] = _to_stderr) -> VehicleRun:
     """Plot one vehicle of a run's MCAP log to the PNG `out` and return its run; with several vehicles and
-    no `sysid`, the lowest, saying with `warn` which are present. PlotError (one line) for what cannot be done."""
+    no `sysid`, the lowest, saying with `warn` which are present (and what damage was read past).
+    PlotError (one line) for what cannot be done."""
     path, out = Path(path), Path(out)
     if not out.parent.is_dir():
         raise PlotError(f"--out {out}: {out.parent} is not an existing folder")
     _figure_class()  # fail before reading a long log
-    runs = load_run(path)
+    runs = load_run(path, on_damage=lambda note: warn(f"plot: {note.message}"))
     run = choose_vehicle(runs, sysid, path)
     if sysid is None and len(runs) > 1:
         warn(f"plot: {path.name} has sysids {_listed(runs)}; plotting sysid {run.sysid} (choose with --sysid)")

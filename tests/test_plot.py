@@ -112,6 +112,24 @@ def test_run_cut_short_by_a_crash_still_plots(tmp_path: Path) -> None:
     assert _png_size(tmp_path / "cut.png") == (WIDTH, HEIGHT)
 
 
+def test_run_with_a_damaged_chunk_plots_the_rest_and_says_so(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    run = _write_run(tmp_path / "run.mcap", chunk_size=2000)
+    with open(run, "rb") as fh:
+        chunks = sorted(make_reader(fh).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    bad = chunks[len(chunks) // 2]
+    data = bytearray(run.read_bytes())
+    data[bad.chunk_start_offset + bad.chunk_length - 8] ^= 0x01
+    run.write_bytes(bytes(data))
+    result = _invoke(run, "--out", tmp_path / "damaged.png")
+    assert result.exit_code == 0, result.output
+    lines = result.stderr.strip().splitlines()
+    assert lines[0].startswith(f"plot: {run}: skipped bytes {bad.chunk_start_offset}-"), lines
+    assert 0 < int(lines[1].split("sysid 1: ")[1].split()[0]) < 100
+    assert _png_size(tmp_path / "damaged.png") == (WIDTH, HEIGHT)
+
+
 def _assert_error(result: Result, *fragments: str) -> None:
     assert result.exit_code == 2, result.output
     assert result.stderr.count("\n") == 1 and result.stderr.startswith("quadfdi: error: "), result.stderr
