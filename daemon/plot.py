@@ -1,18 +1,27 @@
 """`quadfdi plot RUN.mcap --out PNG`: a picture of a daemon (or replay) run from its MCAP log.
 
-Four stacked panels of one vehicle's residuals, one of its class probabilities with the detection
-threshold, and its alerts as vertical lines across all of them, against vehicle flight time. matplotlib
-(the `plots` extra) is imported only when a plot is drawn, so `quadfdi --help` stays fast.
+Four stacked panels of one vehicle's residuals and one of its class probabilities with the detection
+threshold, against vehicle flight time. Across all of them: each fault's active interval (from
+/fdi/state: detection to clear, or to the end) shaded in the fault's colour, detections as solid red
+lines and clears as dashed green ones (labelled in the faulty sensor's panel), the 30 s repeats of an
+active fault's alert as faint dotted lines, and the stretches without residuals (the warm-up before the
+residual windows hold `history_needed` ticks, at the model rate the ticks come at, and any later gap)
+hatched grey and explained. matplotlib (the `plots` extra) is imported only when a plot is drawn, so
+`quadfdi --help` stays fast.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import re
+import statistics
 import sys
+import textwrap
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,7 +34,7 @@ from quadfdi.sim.errors import QuadfdiError, unreadable
 from quadfdi.sim.plant import OUTPUTS
 
 from .damage import OnDamage
-from .mcap_log import ALERTS_TOPIC, CLASSIFICATION_TOPIC, RESIDUALS_TOPIC, read_mcap
+from .mcap_log import ALERTS_TOPIC, CLASSIFICATION_TOPIC, RESIDUALS_TOPIC, STATE_TOPIC, read_mcap
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -38,13 +47,28 @@ UNITS = {"z": "m", "roll": "rad", "pitch": "rad", "yaw": "rad"}
 #: One colour per class, for its residual and its probability; red and green are kept for the alerts.
 CLASS_COLORS = {"none": "black", "z": "tab:blue", "roll": "tab:orange", "pitch": "tab:purple", "yaw": "tab:brown"}
 FAULT_COLOR, OK_COLOR, OTHER_COLOR = "tab:red", "tab:green", "tab:gray"
-_FAULT = re.compile(r"FDI:\s*\w+ sensor fault\b")
-_OK = re.compile(r"FDI:\s*\w+ sensor OK\b")
+WARM_UP_COLOR = "0.85"
+_FAULT = re.compile(r"FDI:\s*(\w+) sensor fault\b")
+_OK = re.compile(r"FDI:\s*(\w+) sensor OK\b")
 _ALERT_SYSID = re.compile(r"\bsysid (\d+)$")
+#: A later stretch of more than this many tick periods without residuals is shaded as one (a gap, then
+#: the warm-up again after the model state was reset).
+QUIET_TICKS = 3
+#: An alert this close (s) to the start of its fault's active interval is the detection that started it.
+_SAME_T = 1e-3
 
 
 class PlotError(QuadfdiError, ValueError):
     """A run log that cannot be plotted, or a picture that cannot be written (one line, naming the file)."""
+
+
+class Mark(StrEnum):
+    """What a logged alert is, for how it is drawn."""
+
+    DETECTED = "detected"  # a fault declared: its active interval starts here
+    REPEATED = "repeated"  # the alert of a fault that is already active, said again (every 30 s)
+    CLEARED = "cleared"  # a sensor OK
+    OTHER = "other"  # anything else the daemon said (inputs stale, not monitoring, ...)
 
 
 @dataclass(frozen=True)
@@ -55,11 +79,27 @@ class Alert:
     text: str
 
     @property
+    def fault(self) -> str | None:
+        """The sensor an FDI fault or OK alert names, None for any other alert."""
+        match = _FAULT.search(self.text) or _OK.search(self.text)
+        return None if match is None else match[1]
+
+    @property
     def color(self) -> str:
         """Red for a fault alert, green for a sensor OK, grey for anything else."""
         if _FAULT.search(self.text):
             return FAULT_COLOR
         return OK_COLOR if _OK.search(self.text) else OTHER_COLOR
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A fault active from `start` to `end` (s); `open` when it was still active at the end of the log."""
+
+    fault: str
+    start: float
+    end: float
+    open: bool = False
 
 
 @dataclass
@@ -72,6 +112,66 @@ class VehicleRun:
     #: (t, p_none, p_z, p_roll, p_pitch, p_yaw) per tick with probabilities.
     proba: list[tuple[float, ...]] = field(default_factory=list)
     alerts: list[Alert] = field(default_factory=list)
+    #: (t, active faults) of each /fdi/state: written at the first tick, once a second and at each event.
+    states: list[tuple[float, tuple[str, ...]]] = field(default_factory=list)
+
+    @property
+    def end_t(self) -> float:
+        """Flight time of the last result in the log."""
+        return max(rows[-1][0] for rows in (self.residuals, self.proba, self.states) if rows)
+
+    @property
+    def rate_hz(self) -> float:
+        """The model's rate: the ticks with residuals come at it (median interval; 0 without two ticks)."""
+        dt = [b[0] - a[0] for a, b in itertools.pairwise(self.residuals) if b[0] > a[0]]
+        return round(1.0 / statistics.median(dt), 2) if dt else 0.0
+
+    def intervals(self) -> list[Interval]:
+        """Each fault's active intervals, from the active faults of the /fdi/state messages."""
+        found: list[Interval] = []
+        since: dict[str, float] = {}
+        for t, active in self.states:
+            for fault in active:
+                since.setdefault(fault, t)
+            for fault in [f for f in since if f not in active]:
+                found.append(Interval(fault, since.pop(fault), t))
+        found += [Interval(fault, start, self.end_t, True) for fault, start in since.items()]
+        return sorted(found, key=lambda iv: iv.start)
+
+    def mark(self, alert: Alert, intervals: Sequence[Interval]) -> Mark:
+        """Whether an alert declared a fault, repeated an active one, cleared one, or is something else."""
+        fault = alert.fault
+        if fault is None:
+            return Mark.OTHER
+        if not _FAULT.search(alert.text):
+            return Mark.CLEARED
+        during = [iv for iv in intervals if iv.fault == fault and iv.start - _SAME_T <= alert.t <= iv.end + _SAME_T]
+        return Mark.REPEATED if during and all(alert.t - iv.start > _SAME_T for iv in during) else Mark.DETECTED
+
+    def quiet(self) -> list[tuple[float, float]]:
+        """Stretches without residuals: the warm-up from the first tick (the first /fdi/state) to the first
+        residual, and any later gap of more than QUIET_TICKS tick periods."""
+        if len(self.residuals) < 2:
+            return []
+        t = [r[0] for r in self.residuals]
+        period = 1.0 / self.rate_hz
+        spans = [(self.states[0][0], t[0])] if self.states and self.states[0][0] < t[0] - period else []
+        return spans + [(a, b) for a, b in itertools.pairwise(t) if b - a > QUIET_TICKS * period]
+
+    def quiet_text(self, warm_up: bool, gaps: int) -> str:
+        """What the hatched stretches are: the warm-up, in the model's own numbers (the residual windows'
+        history at the rate the ticks come at), and `gaps` later gaps."""
+        from quadfdi.models.residuals import history_needed  # numba and scipy: only when a plot is drawn
+
+        rate = self.rate_hz
+        need = history_needed(rate)
+        why = (f"no residuals and no classification until the residual windows hold {need} ticks of clean "
+               f"history ({need / rate:.1f} s at {rate:g} Hz)")
+        parts = [f"Hatched at the start: the warm-up, {why}."] if warm_up else []
+        if gaps:
+            parts.append(f"{'Later' if warm_up else 'Hatched'}: {gaps} gap{'s' * (gaps > 1)} in the residuals "
+                         f"(telemetry lost, then the warm-up again)." + ("" if warm_up else f" Warm-up: {why}."))
+        return textwrap.fill(" ".join(parts), 150)
 
 
 def _number(value: Any) -> float:
@@ -98,15 +198,16 @@ def _sysid(path: Path, topic: str, body: dict[str, Any]) -> int:
 
 def load_run(path: str | Path, on_damage: OnDamage | None = None) -> dict[int, VehicleRun]:
     """Every vehicle with residuals in a run's MCAP log (also one cut short by a crash or with damaged
-    chunks, whose Damage notes go to `on_damage`), by sysid; alerts are attributed by their `name`
-    ("quadfdi sysid N") and placed at their publish time (flight time)."""
+    chunks, whose Damage notes go to `on_damage`), by sysid, with its probabilities, states and alerts;
+    alerts are attributed by their `name` ("quadfdi sysid N") and placed at their publish time (flight time)."""
     path = Path(path)
     runs: dict[int, VehicleRun] = {}
     probas: dict[int, list[tuple[float, ...]]] = {}
+    states: dict[int, list[tuple[float, tuple[str, ...]]]] = {}
     alerts: dict[int, list[Alert]] = {}
+    topics = (RESIDUALS_TOPIC, CLASSIFICATION_TOPIC, STATE_TOPIC, ALERTS_TOPIC)
     try:
-        for channel, message in read_mcap(path, (RESIDUALS_TOPIC, CLASSIFICATION_TOPIC, ALERTS_TOPIC),
-                                          on_damage=on_damage):
+        for channel, message in read_mcap(path, topics, on_damage=on_damage):
             body = _body(path, channel.topic, message.data)
             if channel.topic == ALERTS_TOPIC:
                 match = _ALERT_SYSID.search(str(body.get("name", "")))
@@ -121,14 +222,19 @@ def load_run(path: str | Path, on_damage: OnDamage | None = None) -> dict[int, V
             if channel.topic == RESIDUALS_TOPIC:
                 run = runs.setdefault(sysid, VehicleRun(sysid))
                 run.residuals.append((t, *(_number(body.get(o)) for o in OUTPUTS)))
-            else:
+            elif channel.topic == CLASSIFICATION_TOPIC:
                 probas.setdefault(sysid, []).append((t, *(_number(body.get(c)) for c in CLASSES)))
+            else:
+                active = body.get("active")
+                faults = tuple(f for f in active if isinstance(f, str)) if isinstance(active, list) else ()
+                states.setdefault(sysid, []).append((t, faults))
     except OSError as exc:
         raise PlotError(unreadable(path, exc, "an MCAP file")) from None
     except McapError as exc:
         raise PlotError(f"{path}: not a readable MCAP file: {exc}") from None
     for sysid, run in runs.items():
         run.proba = probas.get(sysid, [])
+        run.states = states.get(sysid, [])
         run.alerts = alerts.get(sysid, [])
     return runs
 
@@ -164,7 +270,8 @@ def _columns(rows: Sequence[tuple[float, ...]], width: int) -> list[list[float]]
 
 
 def draw_run(run: VehicleRun, title: str) -> Figure:
-    """The figure of one vehicle's run: residual panels, probability panel, alerts across all."""
+    """The figure of one vehicle's run: residual panels and the probability panel, with its stretches
+    without residuals, fault intervals and alerts across all of them."""
     fig = _figure_class()(figsize=FIGSIZE_IN, dpi=DPI, layout="constrained")
     axes = fig.subplots(len(OUTPUTS) + 1, 1, sharex=True, height_ratios=[1] * len(OUTPUTS) + [1.4])
     t, *residuals = _columns(run.residuals, 1 + len(OUTPUTS))
@@ -181,17 +288,73 @@ def draw_run(run: VehicleRun, title: str) -> Figure:
     ax_p.set_ylabel("class probability", fontsize=8)
     ax_p.set_xlabel("vehicle flight time (s)")
     ax_p.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7, frameon=False)
-    for alert in run.alerts:
+    _draw_quiet(axes, run)
+    intervals = run.intervals()
+    for interval in intervals:
         for ax in axes:
-            ax.axvline(alert.t, color=alert.color, lw=0.9, alpha=0.8)
-        axes[0].text(alert.t, 0.97, alert.text, transform=axes[0].get_xaxis_transform(), rotation=90,
-                     ha="right", va="top", fontsize=6, color=alert.color,
-                     bbox={"facecolor": "white", "alpha": 0.7, "edgecolor": "none", "pad": 1})
+            ax.axvspan(interval.start, interval.end, color=CLASS_COLORS[interval.fault], alpha=0.13, lw=0)
+    for alert in run.alerts:
+        _draw_alert(axes, alert, run.mark(alert, intervals))
+    axes[0].legend(handles=_marker_handles(), loc="upper left", bbox_to_anchor=(1.0, 1.02), fontsize=7,
+                   frameon=False)
     for ax in axes:
         ax.tick_params(labelsize=7)
         ax.margins(x=0.01)
     fig.suptitle(title, fontsize=10)
     return fig
+
+
+def _draw_quiet(axes: Sequence[Any], run: VehicleRun) -> None:
+    """Hatch the stretches without residuals in every panel; say above the top panel what they are, and
+    label the warm-up in the probability panel."""
+    spans = run.quiet()
+    if not spans:
+        return
+    for start, end in spans:
+        for ax in axes:
+            ax.axvspan(start, end, facecolor=WARM_UP_COLOR, edgecolor="0.65", hatch="//", alpha=0.5, lw=0)
+    warm_up = spans[0][1] == run.residuals[0][0]
+    axes[0].set_title(run.quiet_text(warm_up, gaps=len(spans) - warm_up), loc="left", fontsize=7.5, color="0.25")
+    if warm_up:
+        start, end = spans[0]
+        axes[-1].text((start + end) / 2, 0.5, "warm-up", transform=axes[-1].get_xaxis_transform(), ha="center",
+                      va="center", rotation=90, fontsize=8, color="0.3",
+                      bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none", "pad": 1})
+
+
+#: How each kind of alert is drawn: line style, width, opacity, and whether it runs across every panel.
+_LINES = {Mark.DETECTED: ("-", 1.2, 0.9), Mark.CLEARED: ("--", 1.2, 0.9), Mark.REPEATED: (":", 0.8, 0.45),
+          Mark.OTHER: ("-", 0.8, 0.7)}
+
+
+def _draw_alert(axes: Sequence[Any], alert: Alert, mark: Mark) -> None:
+    """An alert's vertical line across every panel; detections and clears labelled in their sensor's panel,
+    other alerts in the top one, repeats not at all."""
+    style, width, alpha = _LINES[mark]
+    for ax in axes:
+        ax.axvline(alert.t, color=alert.color, ls=style, lw=width, alpha=alpha)
+    if mark is Mark.REPEATED:
+        return
+    fault = alert.fault
+    ax = axes[OUTPUTS.index(fault)] if fault in OUTPUTS else axes[0]
+    ax.annotate(f"{alert.text} at {alert.t:.1f} s", (alert.t, 0.96), xycoords=ax.get_xaxis_transform(),
+                xytext=(3, 0), textcoords="offset points", ha="left", va="top", fontsize=7, color=alert.color,
+                bbox={"facecolor": "white", "alpha": 0.75, "edgecolor": "none", "pad": 1})
+
+
+def _marker_handles() -> list[Any]:
+    """Legend entries for the fault intervals, alert lines and stretches without residuals."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    lines = [Line2D([], [], color=FAULT_COLOR, ls=_LINES[Mark.DETECTED][0], lw=_LINES[Mark.DETECTED][1],
+                    label="fault detected"),
+             Line2D([], [], color=FAULT_COLOR, ls=_LINES[Mark.REPEATED][0], lw=_LINES[Mark.REPEATED][1],
+                    alpha=_LINES[Mark.REPEATED][2], label="alert repeated"),
+             Line2D([], [], color=OK_COLOR, ls=_LINES[Mark.CLEARED][0], lw=_LINES[Mark.CLEARED][1],
+                    label="sensor OK (cleared)")]
+    return [*lines, Patch(facecolor=FAULT_COLOR, alpha=0.13, label="fault active\n(in its colour)"),
+            Patch(facecolor=WARM_UP_COLOR, edgecolor="0.65", hatch="//", alpha=0.5, label="no residuals\n(warm-up)")]
 
 
 def _save(fig: Figure, out: Path) -> None:
@@ -230,6 +393,8 @@ def plot_run(path: str | Path, out: str | Path, sysid: int | None = None, *,
 def plot(run_mcap: Path, out: Path, sysid: int | None) -> None:
     """Plot the residuals, class probabilities and alerts of a daemon or replay run from its MCAP log
     (`quadfdi daemon --mcap` or `quadfdi replay --mcap`) as a PNG; needs matplotlib (quadfdi[plots]).
+    Each active fault is shaded from its detection to its clear; repeated alerts are faint; the warm-up
+    before the first classification is hatched and explained.
 
     \b
     Example:

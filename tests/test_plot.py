@@ -1,4 +1,6 @@
-"""`quadfdi plot`: the PNG of a run's MCAP log (size, alert colours, vehicle choice) and its one-line errors."""
+"""`quadfdi plot`: the PNG of a run's MCAP log (size, alert colours, vehicle choice, damage read past), what it
+draws (fault intervals in every panel, detections, repeats and clears told apart, the warm-up explained in the
+model's numbers) and its one-line errors."""
 
 from __future__ import annotations
 
@@ -13,7 +15,19 @@ import pytest
 from click.testing import CliRunner, Result
 
 from quadfdi.daemon.mcap_log import McapLog
-from quadfdi.daemon.plot import DPI, FIGSIZE_IN, load_run, plot
+from quadfdi.daemon.plot import (
+    CLASS_COLORS,
+    DPI,
+    FAULT_COLOR,
+    FIGSIZE_IN,
+    OK_COLOR,
+    Interval,
+    Mark,
+    draw_run,
+    load_run,
+    plot,
+)
+from quadfdi.models.residuals import history_needed
 
 START = 1_765_000_000.0
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -39,6 +53,54 @@ def _write_run(path: Path, sysids: tuple[int, ...] = (1,), n: int = 100, chunk_s
             if k == 80:
                 log.alert(START + t, t, WARNING, "quadfdi: link quiet", 1)
     return path
+
+
+#: The events of `_write_daemon_run`: roll detected, repeated 30 s later, cleared; yaw detected, still active
+#: at the end; and an unrelated warning.
+ROLL_ON, ROLL_REPEAT, ROLL_OFF, YAW_ON, STALE, END = 20.0, 50.0, 55.0, 40.0, 30.0, 70.0
+#: A stretch of lost telemetry: no ticks, so no residuals.
+GAP = (60.0, 62.0)
+
+
+def _write_daemon_run(path: Path, rate: float = 10.0) -> Path:
+    """A run log as the daemon writes it for one vehicle: ticks at `rate` from t = 0 with /fdi/state at the
+    first tick, once a second and at each event, residuals and probabilities once the warm-up is over, and
+    the alerts of the events above (a repeat as the alerter sends it: the detection's text again)."""
+    need = history_needed(rate)
+    roll = (CRITICAL, "FDI: roll sensor fault (p=0.98)")
+    texts = {ROLL_ON: roll, ROLL_REPEAT: roll, ROLL_OFF: (NOTICE, "FDI: roll sensor OK"),
+             YAW_ON: (CRITICAL, "FDI: yaw sensor fault (p=0.99)"),
+             STALE: (WARNING, "FDI: inputs stale")}
+    last_state = -math.inf
+    with McapLog(path) as log:
+        for k in range(round(END * rate) + 1):
+            t = k / rate
+            if GAP[0] < t < GAP[1]:
+                continue
+            active = [f for f, on, off in (("roll", ROLL_ON, ROLL_OFF), ("yaw", YAW_ON, math.inf)) if on <= t < off]
+            if k >= need - 1 and not GAP[1] <= t < GAP[1] + 1.0:
+                log.residuals(START + t, t, 1, [0.01, 0.1 if "roll" in active else 0.0, -0.01, 0.0])
+                log.classification(START + t, t, 1, [0.9, 0.02, 0.04, 0.02, 0.02])
+            event = next((e for e in texts if abs(e - t) < 1e-9), None)
+            if event is not None:
+                log.alert(START + t, t, *texts[event], 1)
+            if event in (ROLL_ON, ROLL_OFF, YAW_ON) or t - last_state >= 1.0:
+                log.state(START + t, t, 1, active, k + 1, None)
+                last_state = t
+    return path
+
+
+def _spans(ax) -> list[tuple[float, float, tuple[float, ...]]]:
+    """(start, end, RGBA face colour) of every vertical band in a panel."""
+    return [(round(p.get_x(), 6), round(p.get_x() + p.get_width(), 6), tuple(p.get_facecolor())) for p in ax.patches]
+
+
+def _vlines(ax) -> dict[float, tuple[str, str, float]]:
+    """x -> (colour, line style, alpha) of every vertical line in a panel."""
+    from matplotlib.colors import to_hex
+
+    return {round(line.get_xdata()[0], 6): (to_hex(line.get_color()), line.get_linestyle(), line.get_alpha())
+            for line in ax.get_lines() if len(set(line.get_xdata())) == 1 and len(line.get_xdata()) == 2}
 
 
 def _invoke(*args: str | Path) -> Result:
@@ -208,4 +270,63 @@ def test_plot_of_a_real_replay(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     assert _png_size(out) == (WIDTH, HEIGHT)
     assert "sysid 1:" in result.stderr and "1 alert)" in result.stderr  # the roll fault at 20 s
+    run = load_run(tmp_path / "replay.mcap")[1]
+    (roll,) = run.intervals()  # from the pipeline's own /fdi/state: detected, still active at the end
+    assert (roll.fault, roll.open, roll.end) == ("roll", True, run.residuals[-1][0])
+    assert roll.start == pytest.approx(run.alerts[0].t) and run.mark(run.alerts[0], [roll]) is Mark.DETECTED
+    (warm_up,) = run.quiet()  # from the first tick to the first residual: the residual windows' history
+    assert warm_up[1] == run.residuals[0][0]
+    assert warm_up[1] - warm_up[0] == pytest.approx((history_needed(10.0) - 1) / 10.0)
     assert time.perf_counter() - start < 30.0
+
+
+def test_fault_intervals_come_from_the_state_and_detections_are_told_from_repeats(tmp_path: Path) -> None:
+    run = load_run(_write_daemon_run(tmp_path / "run.mcap"))[1]
+    intervals = run.intervals()
+    assert intervals == [Interval("roll", ROLL_ON, ROLL_OFF), Interval("yaw", YAW_ON, END, open=True)]
+    marks = {alert.t: run.mark(alert, intervals) for alert in run.alerts}
+    assert marks == {ROLL_ON: Mark.DETECTED, STALE: Mark.OTHER, YAW_ON: Mark.DETECTED, ROLL_REPEAT: Mark.REPEATED,
+                     ROLL_OFF: Mark.CLEARED}
+
+
+def test_every_panel_shades_each_active_fault_and_marks_alerts_by_kind(tmp_path: Path) -> None:
+    from matplotlib.colors import to_hex, to_rgba
+
+    run = load_run(_write_daemon_run(tmp_path / "run.mcap"))[1]
+    fig = draw_run(run, "run")
+    panels = fig.axes[:5]
+    assert len(fig.axes) == 5
+    red, green = to_hex(FAULT_COLOR), to_hex(OK_COLOR)
+    for ax in panels:
+        spans = _spans(ax)
+        assert (ROLL_ON, ROLL_OFF, to_rgba(CLASS_COLORS["roll"], 0.13)) in spans
+        assert (YAW_ON, END, to_rgba(CLASS_COLORS["yaw"], 0.13)) in spans
+        lines = _vlines(ax)
+        assert lines[ROLL_ON] == lines[YAW_ON] == (red, "-", 0.9)  # detections: solid, strong
+        assert lines[ROLL_OFF] == (green, "--", 0.9)  # the clear: dashed green
+        colour, style, alpha = lines[ROLL_REPEAT]  # the repeat: the same red, dotted and faint
+        assert (colour, style) == (red, ":") and alpha < 0.5
+    texts = [[t.get_text() for t in ax.texts] for ax in panels]
+    roll_panel, yaw_panel = texts[1], texts[3]
+    assert roll_panel == ["FDI: roll sensor fault (p=0.98) at 20.0 s", "FDI: roll sensor OK at 55.0 s"]
+    assert yaw_panel == ["FDI: yaw sensor fault (p=0.99) at 40.0 s"]
+    assert texts[0] == ["FDI: inputs stale at 30.0 s"]  # not about a sensor: the top panel
+    assert not any("50.0 s" in t for panel in texts for t in panel)  # the repeat has no label
+
+
+@pytest.mark.parametrize("rate", [10.0, 20.0])
+def test_the_warm_up_is_hatched_and_explained_with_the_model_numbers(rate: float, tmp_path: Path) -> None:
+    run = load_run(_write_daemon_run(tmp_path / "run.mcap", rate=rate))[1]
+    need = history_needed(rate)
+    first = (need - 1) / rate  # the first tick with residuals
+    assert run.rate_hz == rate and run.residuals[0][0] == pytest.approx(first)
+    gap = (GAP[0], GAP[1] + 1.0)  # lost telemetry, then residuals again a second later in this log
+    assert [(round(a, 6), round(b, 6)) for a, b in run.quiet()] == [(0.0, round(first, 6)), gap]
+    fig = draw_run(run, "run")
+    for ax in fig.axes[:5]:
+        hatched = [(a, b) for a, b, _ in _spans(ax)]
+        assert (0.0, round(first, 6)) in hatched and gap in hatched
+    note = " ".join(fig.axes[0].get_title(loc="left").split())  # wrapped to the figure's width
+    assert f"until the residual windows hold {need} ticks of clean history ({need / rate:.1f} s at {rate:g} Hz)" in note
+    assert "1 gap in the residuals" in note
+    assert "warm-up" in [t.get_text() for t in fig.axes[-1].texts]
