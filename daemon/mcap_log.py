@@ -720,7 +720,8 @@ def read_mcap(path: str | Path, topics: Collection[str] | None = None, position:
     note = on_damage or _ignore
     channels: dict[int, Channel] = {}
     summary: dict[int, Channel] | None = None  # read when a message's channel was not defined before it
-    orphans: dict[int, list[int]] = {}  # channel id -> offsets of the records of its messages
+    orphans: list[int] = []  # messages on channels defined nowhere: how many, first and last record offset
+    orphan_ids: set[int] = set()
     for offset, record in _records(path, position, note):
         if isinstance(record, Channel):
             channels[record.id] = record
@@ -730,17 +731,17 @@ def read_mcap(path: str | Path, topics: Collection[str] | None = None, position:
             summary = _summary_channels(path) if summary is None else summary
             channel = summary.get(record.channel_id)
             if channel is None:
-                orphans.setdefault(record.channel_id, []).append(offset)
+                orphans = [orphans[0] + 1, orphans[1], offset] if orphans else [1, offset, offset]
+                orphan_ids.add(record.channel_id)
                 continue
             channels[channel.id] = channel
         if topics is None or channel.topic in topics:
             yield channel, record
     if orphans:
-        offsets = [o for found in orphans.values() for o in found]
-        ids = ", ".join(str(i) for i in sorted(orphans))
-        note(Damage(str(path), DamageKind.LOST_CHANNEL, min(offsets), max(offsets),
+        ids = ", ".join(str(i) for i in sorted(orphan_ids))
+        note(Damage(str(path), DamageKind.LOST_CHANNEL, orphans[1], orphans[2],
                     f"on channel {ids}, defined nowhere in the file (lost with a damaged chunk)",
-                    messages_lost=len(offsets)))
+                    messages_lost=orphans[0]))
 
 
 def mcap_topics(path: str | Path, on_damage: OnDamage | None = None) -> list[str]:
