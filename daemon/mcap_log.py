@@ -740,7 +740,8 @@ def read_mcap(path: str | Path, topics: Collection[str] | None = None, position:
     if orphans:
         ids = ", ".join(str(i) for i in sorted(orphan_ids))
         note(Damage(str(path), DamageKind.LOST_CHANNEL, orphans[1], orphans[2],
-                    f"on channel {ids}, defined nowhere in the file (lost with a damaged chunk)",
+                    f"on channel{'s' * (len(orphan_ids) > 1)} {ids}, defined nowhere in the file (lost with a "
+                    "damaged chunk)",
                     messages_lost=orphans[0]))
 
 

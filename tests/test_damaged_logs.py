@@ -24,6 +24,21 @@ from quadfdi.sim.telemetry import flight_packets
 
 START = 1_765_000_000.0
 N_ATTITUDE = 300
+REAL_LOGS = Path(__file__).resolve().parents[1].parent / "shared" / "reallogs"
+#: What the real tlogs hold besides whole records (kind, and where known the bytes' reason): two end in a
+#: page of zeros, one holds a zeroed page in the middle, two have packets this dialect does not decode.
+REAL_DAMAGE = {
+    "ardusub_small.tlog": [(DamageKind.DAMAGED, "not whole tlog records")],
+    "codelever_2013-10-13_16-58-51.tlog": [],
+    "codelever_2013-10-13_18-31-24.tlog": [],
+    "codelever_2013-10-13_18-50-10.tlog": [(DamageKind.TRUNCATED, "its last 9 bytes are no whole record")],
+    "olivieri_20211123-010337.tlog": [(DamageKind.TRUNCATED, "its last 2955 bytes are zeros, never written")],
+    "olivieri_20211202-132613.tlog": [(DamageKind.DAMAGED, "zeros, never written")],
+    "olivieri_20211202-132614.tlog": [],
+    "olivieri_20211208-151342.tlog": [(DamageKind.TRUNCATED, "its last 3896 bytes are zeros, never written")],
+    "olivieri_20211208-151717.tlog": [(DamageKind.DAMAGED, "not whole tlog records")],
+    "uavlogviewer_vtol.tlog": [],
+}
 
 
 # -- tlog ----------------------------------------------------------------------------------------
@@ -91,6 +106,18 @@ def test_garbage_between_tlog_records_is_one_note(records: list[bytes], tmp_path
     assert (note.kind, note.offset, note.end, note.size, note.places) == (
         DamageKind.DAMAGED, offsets[10], offsets[20] + 2 * len(junk), 2 * len(junk), 2)
     assert note.message.startswith(f"{path}: skipped 100 bytes in 2 places between bytes {offsets[10]} and ")
+
+
+@pytest.mark.skipif(not REAL_LOGS.is_dir(), reason=f"real logs not found at {REAL_LOGS}")
+@pytest.mark.parametrize("name", sorted(REAL_DAMAGE))
+def test_real_tlogs_cut_short_or_with_zeroed_pages_are_noted(name: str) -> None:
+    path = REAL_LOGS / name
+    if not path.exists():
+        pytest.skip(f"{path} not found")
+    _, damage = _read(TlogSource(path))
+    expected = REAL_DAMAGE[name]
+    assert len(damage) == len(expected), damage
+    assert all(d.kind is kind and d.reason.startswith(why) for d, (kind, why) in zip(damage, expected, strict=True))
 
 
 def _replay(*args: str | Path) -> Any:
