@@ -576,11 +576,10 @@ def _intact_chunk(data: mmap.mmap, pos: int, limit: int) -> bool:
     frame = _frame(data, pos, limit)
     if frame is None or frame[0] != Opcode.CHUNK or frame[1] - pos - _RECORD_HEAD.size < _CHUNK_HEAD:
         return False
-    body = data[pos + _RECORD_HEAD.size:frame[1]]
-    if struct.unpack_from("<I", body, 24)[0] == 0:  # a chunk without a CRC: these bytes could be anything
+    if struct.unpack_from("<I", data, pos + _RECORD_HEAD.size + 24)[0] == 0:  # no CRC: could be any bytes
         return False
     try:
-        _parse(Opcode.CHUNK, body)
+        _parse(Opcode.CHUNK, data[pos + _RECORD_HEAD.size:frame[1]])
     except Exception:  # noqa: BLE001 - not a chunk after all
         return False
     return True
