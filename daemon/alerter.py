@@ -7,6 +7,8 @@ that a ground station attributes the alerts to the vehicle and does not mistake 
 - fault_detected: STATUSTEXT CRITICAL `FDI: roll sensor fault (p=0.97)`, repeated every `repeat_s`
   (never more often) while the fault stays active;
 - fault_cleared: STATUSTEXT NOTICE `FDI: roll sensor OK`;
+- any other alert can be repeated the same way while what it says lasts (the Monitor's
+  `FDI: not monitoring sys 1: ...`);
 - residuals: NAMED_VALUE_FLOAT `rz`, `rroll`, `rpitch`, `ryaw` at `residual_hz` (0 = off).
 
 The alerter keeps no clock of its own: every call takes `now` (s, monotonic in live use, the log's
@@ -77,9 +79,10 @@ class Alerter:
         self.residual_period = math.inf if residual_hz <= 0 else 1.0 / residual_hz
         self._encoders: dict[int, mavlink.MAVLink] = {}
         self._heartbeat: dict[int, float] = {}  # sysid -> when our last HEARTBEAT for it went out
-        self._seen: dict[int, float] = {}  # sysid -> when its telemetry last ticked
+        self._seen: dict[int, float] = {}  # sysid -> when it was last seen
         self._residuals: dict[int, float] = {}
-        self._active: dict[tuple[int, str], tuple[str, float]] = {}  # (sysid, fault) -> (text, last sent)
+        # (sysid, key) -> (severity, text, last sent) of the alerts being repeated; an active fault's key is its name
+        self._repeating: dict[tuple[int, str], tuple[Severity, str, float]] = {}
         self.sent: dict[str, int] = {"STATUSTEXT": 0, "HEARTBEAT": 0, "NAMED_VALUE_FLOAT": 0}
 
     def encoder(self, sysid: int) -> mavlink.MAVLink:
@@ -95,30 +98,37 @@ class Alerter:
         self.send(msg.pack(self.encoder(sysid)), sysid)
         self.sent[msg.get_type()] += 1
 
-    def say(self, sysid: int, severity: Severity, text: str, now: float) -> Alert:
-        """Send one STATUSTEXT (truncated to 50 characters) as vehicle `sysid`."""
+    def say(self, sysid: int, severity: Severity, text: str, now: float, *, repeat: str | None = None) -> Alert:
+        """Send one STATUSTEXT (truncated to 50 characters) as vehicle `sysid`. With a `repeat` key it
+        is sent again every `repeat_s` until `forget(sysid, repeat)` or another alert under that key."""
         text = text[:MAX_TEXT]
         self._emit(sysid, mavlink.MAVLink_statustext_message(int(severity), text.encode("ascii", "replace")))
+        if repeat is not None:
+            self._repeating[(sysid, repeat)] = (severity, text, now)
         return Alert(sysid, severity, text, now)
 
+    def forget(self, sysid: int, key: str) -> None:
+        """Stop repeating vehicle `sysid`'s alert under `key` (if any)."""
+        self._repeating.pop((sysid, key), None)
+
     def event(self, event: Event, now: float) -> Alert:
-        """Announce a detection or a clearing; detections are remembered for repeating."""
+        """Announce a detection or a clearing; detections are repeated until cleared."""
         severity, text = alert_text(event)
-        key = (event.sysid, event.fault)
         if event.event is EventKind.FAULT_DETECTED:
-            self._active[key] = (text, now)
-        else:
-            self._active.pop(key, None)
+            return self.say(event.sysid, severity, text, now, repeat=event.fault)
+        self.forget(event.sysid, event.fault)
         return self.say(event.sysid, severity, text, now)
 
     def seen(self, sysid: int, now: float) -> None:
-        """A vehicle is on the link: it gets our HEARTBEAT while it keeps sending (up to SILENT_S
-        after its last tick, so a vanished vehicle does not look alive through us)."""
+        """A vehicle is on the link (it ticked, or its autopilot's HEARTBEAT came): it gets our HEARTBEAT
+        while it keeps sending (up to SILENT_S after it was last seen, so a vanished vehicle does not look
+        alive through us)."""
         self._heartbeat.setdefault(sysid, now - HEARTBEAT_S)
         self._seen[sysid] = now
 
     def housekeeping(self, now: float) -> list[Alert]:
-        """Due HEARTBEATs and repeats of active faults; the repeated alerts."""
+        """Due HEARTBEATs and repeats (of active faults, and of other alerts said with a repeat key); the
+        repeated alerts."""
         for sysid, last in self._heartbeat.items():
             if now - last >= HEARTBEAT_S and now - self._seen[sysid] <= SILENT_S:
                 self._heartbeat[sysid] = now
@@ -126,10 +136,9 @@ class Alerter:
                     mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                     mavlink.MAV_STATE_ACTIVE, 3))
         repeated = []
-        for (sysid, fault), (text, last) in list(self._active.items()):
+        for (sysid, key), (severity, text, last) in list(self._repeating.items()):
             if now - last >= self.repeat_s and now - self._seen.get(sysid, now) <= SILENT_S:
-                self._active[(sysid, fault)] = (text, now)
-                repeated.append(self.say(sysid, Severity.CRITICAL, text, now))
+                repeated.append(self.say(sysid, severity, text, now, repeat=key))
         return repeated
 
     def residuals(self, sysid: int, t: float, r: Sequence[float], now: float) -> None:
