@@ -62,7 +62,7 @@ _ALTITUDE_FIELDS = {
 
 
 class InputSource(StrEnum):
-    """Which message gives the control inputs (u_z, u_phi, u_theta, u_psi)."""
+    """Which message gives the control inputs (u_z, u_phi, u_theta, u_psi); a member's name is the message's."""
 
     ACTUATOR_CONTROL_TARGET = "actuator_control_target"  # group 0, this project's SI convention
     SERVO_OUTPUT_RAW = "servo_output_raw"  # motor PWM, inverted through the frame's mixer
@@ -197,6 +197,8 @@ class Aligner:
         self._frame = Frame(frame)
         self._vehicles: dict[int, _Vehicle] = {}
         alt_type, alt_read = _ALTITUDE_FIELDS[AltitudeSource(altitude)]
+        #: The messages configured for the altitude and the control inputs (for saying what is missing).
+        self.altitude_message, self.inputs_message = alt_type, InputSource(inputs).name
         self._handlers = {
             "ATTITUDE": self._attitude,
             alt_type: self._altitude_handler(alt_read),

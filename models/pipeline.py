@@ -6,16 +6,19 @@ Replay, evaluation and the live daemon all drive this class; none of them has it
 the logic. Ticks are taken at the model's rate: faster streams are decimated (their interval means of
 inputs, gyro and accelerometer averaged over the model's interval), and a vehicle whose
 ticks come slower than the model's rate, or without control inputs, gets no classification at
-all (it is reported as "model does not apply", never as a fault).
+all (it is reported as "model does not apply", never as a fault). Neither does a vehicle whose
+autopilot's HEARTBEAT names a type the model is not for (VEHICLE_TYPES); one that sends no
+HEARTBEAT is taken to be of the model's type.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
 from .align import Aligner
 from .bundle import Bundle
@@ -27,6 +30,46 @@ from .tick import Tick
 #: between their neighbours; a longer gap restarts the model state (no classification until the
 #: residual windows have filled again).
 MAX_FILL = 3
+#: The MAV_TYPEs (from the vehicle's autopilot HEARTBEAT) the model applies to.
+VEHICLE_TYPES = frozenset({mavlink.MAV_TYPE_QUADROTOR})
+#: The IMU messages the aligner takes the specific force from (for saying which may be late).
+_IMU_MESSAGES = "HIGHRES_IMU, SCALED_IMU or RAW_IMU"
+
+
+def vehicle_type_name(mav_type: int) -> str:
+    """MAV_TYPE's name without its prefix (`SUBMARINE` for 12), or the number for a value the dialect lacks."""
+    entry = mavlink.enums["MAV_TYPE"].get(mav_type)
+    return str(mav_type) if entry is None else entry.name.removeprefix("MAV_TYPE_")
+
+
+class Reason(str):
+    """Why the model does not apply: the full text (stderr, /fdi/state, summaries) with a `short` form
+    for a STATUSTEXT, which holds at most 50 characters."""
+
+    short: str
+
+    def __new__(cls, text: str, short: str) -> Reason:
+        reason = super().__new__(cls, text)
+        reason.short = short
+        return reason
+
+
+#: The reason when nothing else is wrong but nothing was classified (also what a warm-up looks like).
+UNCLASSIFIED = Reason("not enough clean history to classify", "no clean history")
+
+
+class Tally(NamedTuple):
+    """A vehicle's tick counters at one moment; `minus` an earlier one gives what happened in between."""
+
+    ticks: int
+    classified: int
+    slow: int
+    no_inputs: int
+    no_altitude: int
+    held: int
+
+    def minus(self, earlier: Tally) -> Tally:
+        return Tally(*(now - then for now, then in zip(self, earlier, strict=True)))
 
 
 @dataclass
@@ -40,6 +83,7 @@ class VehicleState:
     classified: int = 0  # ticks with a class decision
     slow: int = 0  # ticks that came after one or more missing ticks
     no_inputs: int = 0  # ticks without control inputs
+    no_altitude: int = 0  # ticks without an altitude
     filled: int = 0  # missing ticks filled in by interpolation
     held: int = 0  # ticks dropped (then filled in) because an altitude, input or IMU message was lost
     gappy: float = 0.0  # running share of ticks that came after a gap
@@ -48,25 +92,43 @@ class VehicleState:
     proba: np.ndarray | None = None  # latest class probabilities
     events: list[Event] = field(default_factory=list)
     pending: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None  # ticks skipped by decimation: sums
+    mav_type: int | None = None  # MAV_TYPE of the vehicle's autopilot HEARTBEAT; None: none seen
 
     @property
     def last_t(self) -> float | None:
         """Flight time of the latest tick taken."""
         return None if self.previous is None else self.previous.t
 
-    def applicability(self, rate_hz: float) -> str | None:
-        """Why the model does not apply to this vehicle, or None when it does."""
-        if self.ticks == 0:
-            return "no ATTITUDE ticks"
-        if self.no_inputs > 0.5 * self.ticks:
-            return "no control inputs (ACTUATOR_CONTROL_TARGET) at the tick rate"
-        if self.held > 0.5 * self.ticks:
-            return f"altitude, control inputs or IMU arrive slower than the model's {rate_hz:g} Hz (or are lost)"
-        if self.slow > 0.5 * self.ticks:
-            return f"ticks arrive slower than the model's {rate_hz:g} Hz"
-        if self.classified == 0:
-            return "never enough clean history to classify"
-        return None
+    @property
+    def type_applies(self) -> bool:
+        """Whether the vehicle is of a type the model is for (or has not said what it is)."""
+        return self.mav_type is None or self.mav_type in VEHICLE_TYPES
+
+    def tally(self) -> Tally:
+        """The tick counters now (for judging over a stretch of time: the difference of two tallies)."""
+        return Tally(self.ticks, self.classified, self.slow, self.no_inputs, self.no_altitude, self.held)
+
+    def applicability(self, rate_hz: float, inputs: str = "ACTUATOR_CONTROL_TARGET", altitude: str = "ALTITUDE",
+                      since: Tally | None = None) -> Reason | None:
+        """Why the model does not apply to this vehicle, or None when it does: over the whole run, or
+        over the ticks after the tally `since` (the live view). `inputs` and `altitude` are the messages
+        the aligner takes them from."""
+        n = self.tally() if since is None else self.tally().minus(since)
+        if not self.type_applies:
+            name = vehicle_type_name(self.mav_type)
+            return Reason(f"vehicle type {name}", f"type {name}")
+        if n.ticks == 0 and n.held == 0:
+            return Reason("no ATTITUDE ticks", "no ATTITUDE")
+        if n.no_inputs > 0.5 * n.ticks:
+            return Reason(f"no control inputs ({inputs}) at the tick rate", "no control inputs")
+        if n.no_altitude > 0.5 * n.ticks:
+            return Reason(f"no altitude ({altitude}) at the tick rate", "no altitude")
+        if n.held > 0.5 * n.ticks:
+            return Reason(f"altitude, control inputs or IMU arrive slower than the model's {rate_hz:g} Hz "
+                          f"or are lost ({altitude}, {inputs}, {_IMU_MESSAGES})", "alt/inputs/IMU slow")
+        if n.slow > 0.5 * n.ticks:
+            return Reason(f"ticks (ATTITUDE) arrive slower than the model's {rate_hz:g} Hz", "ATTITUDE too slow")
+        return UNCLASSIFIED if n.classified == 0 else None
 
 
 def _accumulate(pending: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None,
@@ -93,9 +155,12 @@ class Pipeline:
     """Feed messages; get events. One instance handles any number of vehicles independently."""
 
     def __init__(self, bundle: Bundle, aligner: Aligner | None = None, rule: DecisionRule | None = None,
-                 on_tick: TickHook | None = None) -> None:
+                 on_tick: TickHook | None = None, on_heartbeat: Callable[[VehicleState], None] | None = None) -> None:
+        """`on_tick` is called after every tick taken, `on_heartbeat` after every HEARTBEAT of a vehicle's
+        autopilot, each with the vehicle's state."""
         self.bundle = bundle
         self.on_tick = on_tick
+        self.on_heartbeat = on_heartbeat
         self.aligner = aligner or Aligner()
         self.rule = rule or bundle.rule
         self.model = ModelArrays.of(bundle.hw)
@@ -112,8 +177,16 @@ class Pipeline:
         if raw is not None:
             self.bundle.mlp.predict_proba_one(self.bundle.scale(raw))
 
+    def applicability(self, state: VehicleState, since: Tally | None = None) -> Reason | None:
+        """`VehicleState.applicability` at this pipeline's rate and with its aligner's messages."""
+        return state.applicability(self.model.rate_hz, self.aligner.inputs_message, self.aligner.altitude_message,
+                                   since)
+
     def feed(self, msg: Any) -> list[Event]:
         """One decoded MAVLink message; the events it caused (usually none)."""
+        if msg.get_type() == "HEARTBEAT":
+            self._heartbeat(msg)
+            return []
         events: list[Event] = []
         for tick in self.aligner.feed(msg):
             events.extend(self.tick(tick))
@@ -126,12 +199,26 @@ class Pipeline:
             events.extend(self.feed(msg))
         return events
 
+    def _vehicle(self, sysid: int) -> VehicleState:
+        """The state of vehicle `sysid`, created on its first tick or HEARTBEAT."""
+        state = self.vehicles.get(sysid)
+        if state is None:
+            state = self.vehicles[sysid] = VehicleState(ResidualGenerator(self.model), Decider(self.rule, sysid))
+        return state
+
+    def _heartbeat(self, msg: Any) -> None:
+        """A HEARTBEAT says what the vehicle is, when it comes from its autopilot: ground stations,
+        companion computers, cameras and our own daemon send MAV_AUTOPILOT_INVALID."""
+        if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+            return
+        state = self._vehicle(msg.get_srcSystem())
+        state.mav_type = msg.type
+        if self.on_heartbeat is not None:
+            self.on_heartbeat(state)
+
     def tick(self, tick: Tick) -> list[Event]:
         """One aligned tick (decimated to the model rate) through residuals, classifier and decider."""
-        state = self.vehicles.get(tick.sysid)
-        if state is None:
-            state = self.vehicles[tick.sysid] = VehicleState(ResidualGenerator(self.model),
-                                                             Decider(self.rule, tick.sysid))
+        state = self._vehicle(tick.sysid)
         if tick.reset:
             state.pending = None
         if state.last_t is not None and not tick.reset and tick.t - state.last_t < 0.9 * self.period:
@@ -158,7 +245,9 @@ class Pipeline:
         state.ticks += 1
         if not np.all(np.isfinite(tick.u)):
             state.no_inputs += 1
-        if tick.reset or late:
+        if tick.y[0] != tick.y[0]:
+            state.no_altitude += 1
+        if tick.reset or late or not state.type_applies:  # another vehicle type: never classified
             state.decider.reset()
             tick = Tick(tick.sysid, tick.t, tick.y, tick.gyro, tick.accel, tick.u, True)
         state.previous = tick

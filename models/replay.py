@@ -29,7 +29,7 @@ class ReplaySummary:
             span = 0.0 if state.first_t is None else state.last_t - state.first_t
             summary.vehicles[sysid] = {
                 "flight_s": round(span, 3), "ticks": state.ticks, "classified": state.classified,
-                "not_applicable": state.applicability(pipeline.model.rate_hz),
+                "not_applicable": pipeline.applicability(state),
                 "events": [e.to_dict() for e in state.events]}
         return summary
 
