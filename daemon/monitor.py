@@ -8,6 +8,10 @@
 `quadfdi daemon` calls `handle` for what a UDP link receives (and `housekeeping` between packets);
 `quadfdi replay` calls it for every message of a file, with no alerter. Same object, same order of
 work, so a replay of the daemon's MCAP gives the live run's events exactly.
+
+A vehicle the model cannot watch (`daemon/watch.py` judges it) is said to be so: STATUSTEXT NOTICE
+`FDI: not monitoring sys 1: no control inputs`, repeated while it lasts (replay only logs it), then
+`FDI: monitoring sys 1` once it can be watched again.
 """
 
 from __future__ import annotations
@@ -21,19 +25,24 @@ import numpy as np
 from quadfdi.models.align import Aligner
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.decision import Event
-from quadfdi.models.pipeline import Pipeline, VehicleState
+from quadfdi.models.pipeline import Pipeline, Reason, VehicleState
 from quadfdi.models.replay import ReplaySummary
 from quadfdi.models.tick import Tick
 
 from .alerter import Alert, Alerter, Severity, alert_text
 from .mcap_log import McapLog, RotatingLog
 from .sources import Message
+from .watch import Verdict, Watch
 
 #: A replay's progress bar is redrawn this often (s), once the replay has taken that long.
 PROGRESS_S = 0.5
 #: /fdi/state is written once per this many seconds of vehicle time per vehicle (and on events).
 STATE_PERIOD_S = 1.0
 STALE_TEXT = "FDI: inputs stale"
+#: The alerter's repeat key of the not-monitoring notice.
+NOT_MONITORING = "not monitoring"
+#: Called with (sysid, reason) when a vehicle stops being monitored, (sysid, None) when it starts again.
+MonitoringHook = Callable[[int, Reason | None], Any]
 
 
 def vehicle_time(msg: Any) -> float | None:
@@ -49,11 +58,14 @@ class Monitor:
     """Drives one Pipeline and fans its results out to the MCAP log, the alerter and an event sink."""
 
     def __init__(self, bundle: Bundle, *, log: McapLog | RotatingLog | None = None, alerter: Alerter | None = None,
-                 on_event: Callable[[Event], Any] | None = None, aligner: Aligner | None = None) -> None:
-        self.pipeline = Pipeline(bundle, aligner, on_tick=self._on_tick)
+                 on_event: Callable[[Event], Any] | None = None, aligner: Aligner | None = None,
+                 on_monitoring: MonitoringHook | None = None) -> None:
+        self.pipeline = Pipeline(bundle, aligner, on_tick=self._on_tick, on_heartbeat=self._on_heartbeat)
+        self.watch = Watch(self.pipeline)
         self.log = log
         self.alerter = alerter
         self.on_event = on_event
+        self.on_monitoring = on_monitoring
         self.messages = 0
         self._t_recv = 0.0
         self._now = 0.0
@@ -103,14 +115,15 @@ class Monitor:
         if state is not None:
             self._write_state(state, event.t)
 
-    def _say(self, sysid: int, severity: Severity, text: str, t: float, event: Event | None = None) -> None:
-        """Send an alert through the alerter (an event's also remembered for repeats), or, in replay,
-        only log what would have been said; vehicle time `t`."""
+    def _say(self, sysid: int, severity: Severity, text: str, t: float, event: Event | None = None,
+             repeat: str | None = None) -> None:
+        """Send an alert through the alerter (an event's, or one with a `repeat` key, also remembered for
+        repeats), or, in replay, only log what would have been said; vehicle time `t`."""
         if self.alerter is not None:
             if event is not None:
                 alert = self.alerter.event(event, self._now)
             else:
-                alert = self.alerter.say(sysid, severity, text, self._now)
+                alert = self.alerter.say(sysid, severity, text, self._now, repeat=repeat)
             self._log_alert(alert, t)
         elif self.log is not None:
             self.log.alert(self._t_recv, t, int(severity), text, sysid)
@@ -127,6 +140,7 @@ class Monitor:
 
     def _tick_outputs(self, state: VehicleState, tick: Tick) -> None:
         self._check_inputs(state, tick)
+        self._tell(state, tick.t, self.watch.tick(state, tick.t, self._t_recv))
         if self.alerter is not None:
             self.alerter.seen(tick.sysid, self._now)
             if state.residual is not None:
@@ -151,13 +165,35 @@ class Monitor:
             self._stale.add(tick.sysid)
             self._say(tick.sysid, Severity.WARNING, STALE_TEXT, tick.t)
 
+    def _on_heartbeat(self, state: VehicleState) -> None:
+        """The vehicle's autopilot is on the link: it gets our HEARTBEAT, and may be judged."""
+        sysid = state.decider.sysid
+        if self.alerter is not None:
+            self.alerter.seen(sysid, self._now)
+        self._tell(state, self._vehicle_t(sysid), self.watch.heartbeat(state, self._t_recv))
+
+    def _tell(self, state: VehicleState, t: float, verdict: Verdict | None) -> None:
+        """Say a vehicle's new verdict (if any): a not-monitoring notice is repeated until monitoring starts."""
+        if verdict is None:
+            return
+        sysid = verdict.sysid
+        if verdict.reason is None:
+            if self.alerter is not None:
+                self.alerter.forget(sysid, NOT_MONITORING)
+            self._say(sysid, Severity.NOTICE, f"FDI: monitoring sys {sysid}", t)
+        else:
+            self._say(sysid, Severity.NOTICE, f"FDI: not monitoring sys {sysid}: {verdict.reason.short}", t,
+                      repeat=NOT_MONITORING)
+        self._write_state(state, t)
+        if self.on_monitoring is not None:
+            self.on_monitoring(sysid, verdict.reason)
+
     def _write_state(self, state: VehicleState, t: float) -> None:
         if self.log is None:
             return
         sysid = state.decider.sysid
         self._state_t[sysid] = t
-        self.log.state(self._t_recv, t, sysid, sorted(state.decider.active), state.ticks,
-                       state.applicability(self.pipeline.model.rate_hz))
+        self.log.state(self._t_recv, t, sysid, sorted(state.decider.active), state.ticks, self.watch.reason(state))
 
     def summary(self, wall_s: float) -> ReplaySummary:
         """What was seen and found so far, per vehicle."""

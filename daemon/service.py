@@ -91,7 +91,13 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
         aligner = Aligner(altitude=cfg.altitude, inputs=cfg.inputs, frame=cfg.frame, gap_s=cfg.gap_s,
                           stale_s=cfg.stale_s)
         alerter = Alerter(send, repeat_s=cfg.repeat_s, residual_hz=cfg.residual_hz, signer=signer)
-        monitor = Monitor(bundle, log=log, alerter=alerter, on_event=on_event, aligner=aligner)
+
+        def on_monitoring(sysid: int, reason: str | None) -> None:
+            _say(err, f"monitoring sys {sysid}" if reason is None
+                 else f"not monitoring sys {sysid}: model does not apply: {reason}")
+
+        monitor = Monitor(bundle, log=log, alerter=alerter, on_event=on_event, aligner=aligner,
+                          on_monitoring=on_monitoring)
         resources.callback(_finish, stats, monitor, link, alerter, signer, notifier)
         monitor.pipeline.warm_up()
         # everything loaded so far (numba, pymavlink, the model) lives as long as the daemon: keep it
@@ -185,10 +191,14 @@ def _open_events(path: Path) -> TextIO:
 
 
 def status_line(monitor: Monitor, ticks_per_s: float, log: McapLog | RotatingLog | None) -> str:
-    """systemd STATUS=: vehicles seen, ticks/s, active faults, and a stopped MCAP log."""
+    """systemd STATUS=: vehicles seen, ticks/s, active faults, the vehicles not monitored and why, and
+    a stopped MCAP log."""
     vehicles = monitor.pipeline.vehicles
     active = [f"{sysid}:{fault}" for sysid, v in sorted(vehicles.items()) for fault in sorted(v.decider.active)]
     line = f"{len(vehicles)} vehicles, {ticks_per_s:.0f} ticks/s, active faults: {' '.join(active) or 'none'}"
+    unwatched = sorted(monitor.watch.not_monitoring().items())
+    if unwatched:
+        line += "; not monitoring: " + ", ".join(f"sys {sysid} ({reason.short})" for sysid, reason in unwatched)
     if log is not None and log.error is not None:
         line += "; MCAP log stopped (disk?)"
     return line

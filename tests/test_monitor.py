@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+from flights import statustexts
 
 from quadfdi.daemon import monitor as monitor_module
 from quadfdi.daemon.alerter import Alerter
@@ -80,18 +81,16 @@ def test_vehicle_time_reads_boot_clocks_only() -> None:
     assert vehicle_time(boot) == 1.5 and vehicle_time(unix) is None and vehicle_time(none) is None
 
 
-def test_a_vehicle_that_stops_sending_inputs_gets_one_warning_and_no_fault(tmp_path: Path) -> None:
+def test_a_vehicle_that_stops_sending_inputs_is_warned_about_not_monitored_then_monitored(tmp_path: Path) -> None:
     path = tmp_path / "free.tlog"
-    write_tlog(simulate(Scenario.from_dict({"duration_s": 40.0, "rate_hz": 10, "seed": 7,
+    write_tlog(simulate(Scenario.from_dict({"duration_s": 50.0, "rate_hz": 10, "seed": 7,
                                             "reference": QUICK_REFERENCES["sines"],
                                             "noise_std": {"z": 0.01, "roll": 0.003, "pitch": 0.003, "yaw": 0.003}})),
                path)
-    said: list[tuple[int, int, str]] = []
-    alerter = Alerter(lambda data, sysid: None)
-    say = alerter.say
-    alerter.say = lambda sysid, severity, text, now: said.append((sysid, int(severity), text)) or say(
-        sysid, severity, text, now)
-    mon = Monitor(Bundle.load(), alerter=alerter)
+    sent: list[bytes] = []
+    changes: list = []
+    mon = Monitor(Bundle.load(), alerter=Alerter(lambda data, sysid: sent.append(data)),
+                  on_monitoring=lambda sysid, reason: changes.append((sysid, reason)))
     events, flight_s = [], 0.0
     for item in TlogSource(path):
         if item.msg.get_type() == "ATTITUDE":
@@ -99,8 +98,10 @@ def test_a_vehicle_that_stops_sending_inputs_gets_one_warning_and_no_fault(tmp_p
         if item.msg.get_type() == "ACTUATOR_CONTROL_TARGET" and 15.0 <= flight_s < 30.0:
             continue  # the control stream stops for 15 s, then comes back
         events += mon.handle(item)
-    assert said == [(1, 4, "FDI: inputs stale")] and events == []
-    assert mon.pipeline.vehicles[1].classified > 0
+    assert statustexts(sent) == [(1, 4, "FDI: inputs stale"), (1, 5, "FDI: not monitoring sys 1: no control inputs"),
+                                 (1, 5, "FDI: monitoring sys 1")]
+    assert changes == [(1, "no control inputs (ACTUATOR_CONTROL_TARGET) at the tick rate"), (1, None)]
+    assert events == [] and mon.pipeline.vehicles[1].classified > 0 and mon.watch.not_monitoring() == {}
 
 
 def test_the_alert_goes_out_even_when_the_events_sink_fails(flight: Path) -> None:

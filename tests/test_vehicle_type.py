@@ -54,6 +54,8 @@ def test_a_simulated_flight_sent_as_a_submarine_raises_no_fault_and_says_why(fli
     assert summary["vehicles"]["1"]["not_applicable"] == "vehicle type SUBMARINE"
     assert summary["vehicles"]["1"]["classified"] == 0
     assert "sysid 1: model does not apply: vehicle type SUBMARINE" in result.stderr
+    alerts = [json.loads(m.data)["message"] for c, m in read_mcap(tmp_path / "r.mcap") if c.topic == "/fdi/alerts"]
+    assert alerts == ["FDI: not monitoring sys 1: type SUBMARINE"]
 
 
 @pytest.mark.parametrize("mav_type", [mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_TYPE_FIXED_WING])
@@ -85,6 +87,10 @@ def test_the_real_ardusub_dive_is_a_submarine(tmp_path: Path) -> None:
     result, summary = _replay_cli(ARDUSUB, tmp_path)
     assert summary["faults_found"] == [] and summary["vehicles"]["1"]["not_applicable"] == "vehicle type SUBMARINE"
     assert "sysid 1: model does not apply: vehicle type SUBMARINE" in result.stderr
-    reasons = [json.loads(m.data)["reason"] for c, m in read_mcap(tmp_path / "r.mcap") if c.topic == "/fdi/state"]
+    records = [(c.topic, json.loads(m.data)) for c, m in read_mcap(tmp_path / "r.mcap")
+               if c.topic in ("/fdi/alerts", "/fdi/state")]
+    assert [r["message"] for topic, r in records if topic == "/fdi/alerts"] == [
+        "FDI: not monitoring sys 1: type SUBMARINE"]
+    reasons = [r["reason"] for topic, r in records if topic == "/fdi/state"]
     # the first tick comes before the autopilot's first HEARTBEAT: until that, the vehicle is judged on its data
     assert reasons[0].startswith("no control inputs") and set(reasons[1:]) == {"vehicle type SUBMARINE"}
