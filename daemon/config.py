@@ -6,7 +6,10 @@ The config file is `--config FILE`, else /etc/quadfdi/quadfdi.toml when it exist
 option names below (top level or in a `[daemon]` table). Environment variables are the option
 names upper-cased (QUADFDI_LISTEN, QUADFDI_REPEAT_S, ...); list options take commas there. Every
 value is checked the same way whichever layer it came from, and a bad one is one line naming the
-option, the layer and what is wrong.
+option, the layer and what is wrong. What the daemon would refuse of the values together (`validate`:
+connection strings, options that need another) is checked here too, by `resolve` and `check_file`
+alike; only what needs I/O (reading the model and the signing key, opening the log files, binding
+the link, resolving host names) is left to start-up.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ from typing import Any
 
 from quadfdi.models.align import AltitudeSource, Frame, InputSource
 from quadfdi.sim.errors import QuadfdiError
+
+from .udp import Endpoint, LinkError, alert_endpoint, is_udp
 
 DEFAULT_CONFIG = Path("/etc/quadfdi/quadfdi.toml")
 ENV_PREFIX = "QUADFDI_"
@@ -170,7 +175,42 @@ class DaemonConfig:
         unknown = set(changes) - set(BY_NAME)
         if unknown:
             raise ConfigError(f"unknown option(s): {', '.join(sorted(unknown))}")
-        return cls(**{o.name: o.convert(changes[o.name]) if o.name in changes else o.default for o in OPTIONS})
+        cfg = cls(**{o.name: o.convert(changes[o.name]) if o.name in changes else o.default for o in OPTIONS})
+        problems = validate(cfg)
+        if problems:
+            raise ConfigError(_one_line([text for _, text in problems]))
+        return cfg
+
+
+def validate(cfg: DaemonConfig) -> list[tuple[str, str]]:
+    """(option, problem) for everything of these values together that the daemon would refuse at
+    start-up and that needs no I/O to find."""
+    problems = []
+    if is_udp(cfg.listen):
+        problems += _link_problems("listen", cfg.listen, Endpoint.parse)
+    for url in cfg.alerts:
+        problems += _link_problems("alerts", url, alert_endpoint)
+    if cfg.mcap_max_mb is not None or cfg.mcap_max_h is not None:
+        mcap = cfg.mcap
+        if mcap is None or not (mcap.endswith("/") or Path(mcap).is_dir()):
+            problems.append(("mcap_max_mb" if cfg.mcap_max_mb is not None else "mcap_max_h",
+                             "mcap_max_mb / mcap_max_h rotate files in a directory: give mcap as DIR/"))
+    if cfg.require_signed and cfg.signing_key is None:
+        problems.append(("require_signed", "require_signed needs a signing_key (--signing-key FILE)"))
+    return problems
+
+
+def _link_problems(name: str, url: str, parse: Callable[[str], Endpoint]) -> list[tuple[str, str]]:
+    try:
+        parse(url)
+    except LinkError as exc:
+        return [(name, f"{name}: {exc}")]
+    return []
+
+
+def _one_line(problems: list[str]) -> str:
+    """The first problem, and how many more there are."""
+    return problems[0] + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else "")
 
 
 
@@ -189,22 +229,29 @@ def read_file(path: Path) -> dict[str, Any]:
 
 
 def check_file(path: Path) -> list[str]:
-    """Every problem of a config file, one line each (empty: the file is valid)."""
+    """Every problem of a config file, one line each (empty: the file is valid): each value's, and
+    what the daemon would refuse of the file's values over the defaults (`validate`)."""
     try:
-        table = read_file(path)
+        values, problems = _file_values(path, read_file(path))
     except ConfigError as exc:
         return [str(exc)]
-    problems = []
+    cfg = DaemonConfig(**{o.name: values.get(o.name, o.default) for o in OPTIONS})
+    return problems + [f"config {path}: {text}" for _, text in validate(cfg)]
+
+
+def _file_values(path: Path, table: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """A config file's option values, converted, and the problem of each key that is unknown or bad."""
+    values, problems = {}, []
     for key, value in table.items():
         option = BY_NAME.get(key)
         if option is None:
             problems.append(f"config {path}: unknown option {key!r}")
             continue
         try:
-            option.convert(value)
+            values[key] = option.convert(value)
         except (ValueError, TypeError) as exc:
             problems.append(f"config {path}: {key} = {value!r}: {exc}")
-    return problems
+    return values, problems
 
 
 def resolve(flags: Mapping[str, Any], config: Path | None = None, env: Mapping[str, str] | None = None
@@ -215,10 +262,10 @@ def resolve(flags: Mapping[str, Any], config: Path | None = None, env: Mapping[s
     path = config if config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.is_file() else None)
     table = {}
     if path is not None:
-        problems = check_file(path)
-        if problems:
-            raise ConfigError(problems[0] + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
         table = read_file(path)
+        problems = _file_values(path, table)[1]
+        if problems:
+            raise ConfigError(_one_line(problems))
     values, origins = {}, {}
     for option in OPTIONS:
         layers = ((Origin.FLAG, flags.get(option.name)), (Origin.ENV, env.get(ENV_PREFIX + option.name.upper())),
@@ -227,17 +274,20 @@ def resolve(flags: Mapping[str, Any], config: Path | None = None, env: Mapping[s
         try:
             values[option.name] = option.convert(raw) if origin is not Origin.DEFAULT else raw
         except (ValueError, TypeError) as exc:
-            where = {Origin.FLAG: f"--{option.name.replace('_', '-')}", Origin.ENV: ENV_PREFIX + option.name.upper(),
-                     Origin.FILE: f"config {path}"}[origin]
-            raise ConfigError(f"{where}: {option.name} = {raw!r}: {exc}") from None
+            raise ConfigError(f"{_where(origin, option.name, path)}: {option.name} = {raw!r}: {exc}") from None
         origins[option.name] = origin
-    rotating = values["mcap_max_mb"] is not None or values["mcap_max_h"] is not None
-    mcap = values["mcap"]
-    if rotating and (mcap is None or not (mcap.endswith("/") or Path(mcap).is_dir())):
-        raise ConfigError("mcap_max_mb / mcap_max_h rotate files in a directory: give mcap as DIR/")
-    if values["require_signed"] and values["signing_key"] is None:
-        raise ConfigError("require_signed needs a signing_key (--signing-key FILE)")
-    return DaemonConfig(**values), origins
+    cfg = DaemonConfig(**values)
+    problems = [f"{_where(origins[name], name, path)}: {text}" if origins[name] is not Origin.DEFAULT else text
+                for name, text in validate(cfg)]
+    if problems:
+        raise ConfigError(_one_line(problems))
+    return cfg, origins
+
+
+def _where(origin: Origin, name: str, path: Path | None) -> str:
+    """How a value's layer is named in a message: the flag, the environment variable or the file."""
+    return {Origin.FLAG: f"--{name.replace('_', '-')}", Origin.ENV: ENV_PREFIX + name.upper(),
+            Origin.FILE: f"config {path}"}[origin]
 
 
 def show(cfg: DaemonConfig, origins: Mapping[str, Origin]) -> str:

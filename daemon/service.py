@@ -32,7 +32,7 @@ from .mcap_log import McapLog, RotatingLog, open_for_writing
 from .monitor import Monitor
 from .sd_notify import Notifier
 from .signing import Signer, load_key
-from .udp import UdpLink, UdpSender
+from .udp import UdpLink, UdpSender, is_udp
 
 POLL_S = 0.2
 #: systemd STATUS= is refreshed this often (s).
@@ -157,7 +157,7 @@ Link = UdpLink | MavutilLink
 
 def open_link(url: str, signer: Signer | None = None, require_signed: bool = False) -> Link:
     """The link for a connection string: our UDP link for udpin:/udpout:/udp:, pymavlink's for the rest."""
-    if url.split(":", 1)[0] in ("udp", "udpin", "udpout"):
+    if is_udp(url):
         return UdpLink(url, signer, require_signed)
     return MavutilLink(url, signer, require_signed)
 

@@ -38,8 +38,17 @@ RECEIVE_BUFFER = 8 << 20
 MAX_PEERS = 1024
 
 
+#: Connection-string schemes our own UDP link serves (the others go to pymavlink).
+UDP_SCHEMES = ("udp", "udpin", "udpout")
+
+
 class LinkError(QuadfdiError, ValueError):
     """A connection string that cannot be used, or a socket that cannot be bound."""
+
+
+def is_udp(url: str) -> bool:
+    """Whether a connection string is one for our UDP link."""
+    return url.split(":", 1)[0] in UDP_SCHEMES
 
 
 @dataclass(frozen=True)
@@ -217,13 +226,18 @@ class UdpLink:
         self.close()
 
 
+def alert_endpoint(url: str) -> Endpoint:
+    """Where `--alerts URL` sends; LinkError unless it is udpout:HOST:PORT."""
+    if url.split(":", 1)[0] != "udpout":
+        raise LinkError(f"{url!r}: alerts go out to a ground station: expected udpout:HOST:PORT")
+    return Endpoint.parse(url)
+
+
 class UdpSender:
     """An extra ground station (`--alerts udpout:HOST:PORT`): alerts only, nothing is read."""
 
     def __init__(self, url: str) -> None:
-        endpoint = Endpoint.parse(url)
-        if endpoint.mode != "udpout":
-            raise LinkError(f"{url!r}: alerts go out to a ground station: expected udpout:HOST:PORT")
+        alert_endpoint(url)
         self.link = UdpLink(url)
 
     def send(self, data: bytes, sysid: int | None = None) -> None:

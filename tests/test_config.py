@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+import threading
 from pathlib import Path
 
 import pytest
@@ -9,7 +11,10 @@ from click.testing import CliRunner
 
 from quadfdi.daemon.cli import main
 from quadfdi.daemon.config import OPTIONS, ConfigError, DaemonConfig, Origin, check_file, resolve
+from quadfdi.daemon.sd_notify import Notifier
+from quadfdi.daemon.service import run_daemon
 from quadfdi.models.align import AltitudeSource
+from quadfdi.sim.errors import QuadfdiError
 
 
 def test_every_option_is_a_config_field() -> None:
@@ -92,3 +97,54 @@ def test_rotation_needs_a_log_directory() -> None:
     with pytest.raises(ConfigError, match="give mcap as DIR/"):
         resolve({"mcap_max_mb": 5.0, "mcap": "run.mcap"}, None, {})
     assert resolve({"mcap_max_mb": 5.0, "mcap": "logs/"}, None, {})[0].mcap == "logs/"
+
+
+def _daemon_refusal(path: Path) -> str | None:
+    """What the daemon says when it refuses to start with this config file (None: it started; it is
+    stopped at once)."""
+    stop = threading.Event()
+    stop.set()
+    try:
+        run_daemon(resolve({}, path, {})[0], stop=stop, out=io.StringIO(), err=io.StringIO(), notifier=Notifier({}))
+    except QuadfdiError as exc:
+        return str(exc)
+    return None
+
+
+LISTEN = 'listen = "udpin:127.0.0.1:0"\n'
+
+
+@pytest.mark.parametrize(("text", "problem"), [
+    ('alerts = ["tcp:127.0.0.1:5760"]', "alerts: 'tcp:127.0.0.1:5760': alerts go out to a ground station"),
+    ('alerts = ["udpin:0.0.0.0:14551"]', "alerts: 'udpin:0.0.0.0:14551': alerts go out to a ground station"),
+    ('alerts = ["udpout:127.0.0.1:99999"]', "alerts: 'udpout:127.0.0.1:99999': expected udpin:HOST:PORT"),
+    ('listen = "udpin:127.0.0.1:99999"', "listen: 'udpin:127.0.0.1:99999': expected udpin:HOST:PORT"),
+    ('listen = "udpout:localhost"', "listen: 'udpout:localhost': expected udpin:HOST:PORT"),
+    ("mcap_max_mb = 5", "give mcap as DIR/"),
+    ('mcap_max_h = 1\nmcap = "run.mcap"', "give mcap as DIR/"),
+    ("require_signed = true", "require_signed needs a signing_key"),
+])
+def test_config_check_refuses_what_the_daemon_refuses(tmp_path: Path, text: str, problem: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(("" if text.startswith("listen") else LISTEN) + text + "\n", encoding="utf-8")
+    problems = check_file(path)
+    assert len(problems) == 1 and problem in problems[0] and str(path) in problems[0]
+    assert _daemon_refusal(path) == problems[0]  # the same check, the same words
+    checked = CliRunner().invoke(main, ["config", "check", str(path)])
+    assert checked.exit_code == 2 and checked.output == problems[0] + "\n"
+
+
+def test_config_check_and_the_daemon_accept_the_same_good_file(tmp_path: Path) -> None:
+    path = tmp_path / "good.toml"
+    path.write_text(LISTEN + f'alerts = ["udpout:127.0.0.1:14551"]\nmcap = "{tmp_path}/logs/"\nmcap_max_mb = 5\n',
+                    encoding="utf-8")
+    assert check_file(path) == [] and _daemon_refusal(path) is None
+
+
+def test_a_problem_of_the_values_together_names_where_the_value_came_from(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="^--mcap-max-h: mcap_max_mb / mcap_max_h rotate"):
+        resolve({"mcap_max_h": 1.0}, None, {})
+    with pytest.raises(ConfigError, match="^QUADFDI_ALERTS: alerts: 'udpin:1.2.3.4:5': alerts go out"):
+        resolve({}, None, {"QUADFDI_ALERTS": "udpin:1.2.3.4:5"})
+    with pytest.raises(ConfigError, match="^listen: 'udp:x': .* \\(and 1 more\\)$"):
+        DaemonConfig.defaults(listen="udp:x", alerts=["tcp:1.2.3.4:5"])
