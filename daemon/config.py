@@ -204,7 +204,7 @@ def _link_problems(name: str, url: str, parse: Callable[[str], Endpoint]) -> lis
     try:
         parse(url)
     except LinkError as exc:
-        return [(name, f"{name}: {exc}")]
+        return [(name, f"{name} = {exc}")]  # the message starts with the value
     return []
 
 

@@ -115,11 +115,11 @@ LISTEN = 'listen = "udpin:127.0.0.1:0"\n'
 
 
 @pytest.mark.parametrize(("text", "problem"), [
-    ('alerts = ["tcp:127.0.0.1:5760"]', "alerts: 'tcp:127.0.0.1:5760': alerts go out to a ground station"),
-    ('alerts = ["udpin:0.0.0.0:14551"]', "alerts: 'udpin:0.0.0.0:14551': alerts go out to a ground station"),
-    ('alerts = ["udpout:127.0.0.1:99999"]', "alerts: 'udpout:127.0.0.1:99999': expected udpin:HOST:PORT"),
-    ('listen = "udpin:127.0.0.1:99999"', "listen: 'udpin:127.0.0.1:99999': expected udpin:HOST:PORT"),
-    ('listen = "udpout:localhost"', "listen: 'udpout:localhost': expected udpin:HOST:PORT"),
+    ('alerts = ["tcp:127.0.0.1:5760"]', "alerts = 'tcp:127.0.0.1:5760': alerts go out to a ground station"),
+    ('alerts = ["udpin:0.0.0.0:14551"]', "alerts = 'udpin:0.0.0.0:14551': alerts go out to a ground station"),
+    ('alerts = ["udpout:127.0.0.1:99999"]', "alerts = 'udpout:127.0.0.1:99999': expected udpin:HOST:PORT"),
+    ('listen = "udpin:127.0.0.1:99999"', "listen = 'udpin:127.0.0.1:99999': expected udpin:HOST:PORT"),
+    ('listen = "udpout:localhost"', "listen = 'udpout:localhost': expected udpin:HOST:PORT"),
     ("mcap_max_mb = 5", "give mcap as DIR/"),
     ('mcap_max_h = 1\nmcap = "run.mcap"', "give mcap as DIR/"),
     ("require_signed = true", "require_signed needs a signing_key"),
@@ -144,7 +144,7 @@ def test_config_check_and_the_daemon_accept_the_same_good_file(tmp_path: Path) -
 def test_a_problem_of_the_values_together_names_where_the_value_came_from(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="^--mcap-max-h: mcap_max_mb / mcap_max_h rotate"):
         resolve({"mcap_max_h": 1.0}, None, {})
-    with pytest.raises(ConfigError, match="^QUADFDI_ALERTS: alerts: 'udpin:1.2.3.4:5': alerts go out"):
+    with pytest.raises(ConfigError, match="^QUADFDI_ALERTS: alerts = 'udpin:1.2.3.4:5': alerts go out"):
         resolve({}, None, {"QUADFDI_ALERTS": "udpin:1.2.3.4:5"})
-    with pytest.raises(ConfigError, match="^listen: 'udp:x': .* \\(and 1 more\\)$"):
+    with pytest.raises(ConfigError, match="^listen = 'udp:x': .* \\(and 1 more\\)$"):
         DaemonConfig.defaults(listen="udp:x", alerts=["tcp:1.2.3.4:5"])
