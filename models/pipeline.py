@@ -70,6 +70,7 @@ class Tally(NamedTuple):
     slow: int
     no_inputs: int
     no_altitude: int
+    no_imu: int
     held: int
 
     def minus(self, earlier: Tally) -> Tally:
@@ -88,6 +89,7 @@ class VehicleState:
     slow: int = 0  # ticks that came after one or more missing ticks
     no_inputs: int = 0  # ticks without control inputs
     no_altitude: int = 0  # ticks without an altitude
+    no_imu: int = 0  # ticks without the IMU's specific force (not classified: the altitude residuals need it)
     filled: int = 0  # missing ticks filled in by interpolation
     held: int = 0  # ticks dropped (then filled in) because an altitude, input or IMU message was lost
     gappy: float = 0.0  # running share of ticks that came after a gap
@@ -110,7 +112,7 @@ class VehicleState:
 
     def tally(self) -> Tally:
         """The tick counters now (for judging over a stretch of time: the difference of two tallies)."""
-        return Tally(self.ticks, self.classified, self.slow, self.no_inputs, self.no_altitude, self.held)
+        return Tally(self.ticks, self.classified, self.slow, self.no_inputs, self.no_altitude, self.no_imu, self.held)
 
     def applicability(self, rate_hz: float, inputs: str = "ACTUATOR_CONTROL_TARGET", altitude: str = "ALTITUDE",
                       since: Tally | None = None) -> Reason | None:
@@ -127,6 +129,8 @@ class VehicleState:
             return Reason(f"no control inputs ({inputs}) at the tick rate", "no control inputs")
         if n.no_altitude > 0.5 * n.ticks:
             return Reason(f"no altitude ({altitude}) at the tick rate", "no altitude")
+        if n.no_imu > 0.5 * n.ticks:
+            return Reason(f"no IMU ({_IMU_MESSAGES}) at the tick rate", "no IMU")
         if n.held > 0.5 * n.ticks:
             return Reason(f"altitude, control inputs or IMU arrive slower than the model's {rate_hz:g} Hz "
                           f"or are lost ({altitude}, {inputs}, {_IMU_MESSAGES})", "alt/inputs/IMU slow")
@@ -251,11 +255,16 @@ class Pipeline:
             state.no_inputs += 1
         if tick.y[0] != tick.y[0]:
             state.no_altitude += 1
+        imu = bool(np.all(np.isfinite(tick.accel)))
+        state.no_imu += not imu
         if tick.reset or late or not state.type_applies:  # another vehicle type: never classified
             state.decider.reset()
             tick = Tick(tick.sysid, tick.t, tick.y, tick.gyro, tick.accel, tick.u, True)
         state.previous = tick
-        raw = state.residuals.update(tick)
+        if imu:
+            raw = state.residuals.update(tick)
+        else:  # without the specific force the altitude residuals are meaningless: no history, no class
+            state.residuals.run, raw = 0, None
         if raw is None:
             state.residual = state.proba = None
             events = state.decider.update(tick.t, None)

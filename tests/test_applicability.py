@@ -34,6 +34,8 @@ def _drop(kind: str):
     (Aligner(), "ACTUATOR_CONTROL_TARGET", "no control inputs (ACTUATOR_CONTROL_TARGET) at the tick rate"),
     (Aligner(altitude=AltitudeSource.GLOBAL_POSITION_INT), "GLOBAL_POSITION_INT",
      "no altitude (GLOBAL_POSITION_INT) at the tick rate"),
+    # without the specific force the altitude residuals are meaningless (this flight once raised a false z at 17 s)
+    (Aligner(), "HIGHRES_IMU", "no IMU (HIGHRES_IMU, SCALED_IMU or RAW_IMU) at the tick rate"),
 ])
 def test_the_reason_names_the_configured_message(flight: FlightLog, aligner: Aligner, dropped: str,
                                                  reason: str) -> None:
@@ -57,7 +59,8 @@ def test_the_same_reasons_over_the_ticks_since_a_tally(flight: FlightLog) -> Non
 
 
 @pytest.mark.parametrize("counts", [
-    {}, {"ticks": 10, "no_inputs": 10}, {"ticks": 10, "no_altitude": 10}, {"ticks": 10, "held": 10},
+    {}, {"ticks": 10, "no_inputs": 10}, {"ticks": 10, "no_altitude": 10}, {"ticks": 10, "no_imu": 10},
+    {"ticks": 10, "held": 10},
     {"ticks": 10, "slow": 10}, {"ticks": 10},
 ])
 def test_every_reason_has_a_short_form_that_fits_a_statustext(counts: dict) -> None:
