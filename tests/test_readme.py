@@ -59,6 +59,8 @@ COMMANDS: dict[str, Run] = {
     "quadfdi train --out paper/ --paper": Run(),
     "quadfdi evaluate --suite heldout --json": Run(rewrite=(("heldout", "quick"),)),
     "quadfdi replay flight.tlog --events events.jsonl": Run(),
+    "quadfdi identify paper.tlog --out myhw/ && quadfdi train --hw myhw/ --out mymodel2/": Run(
+        rewrite=(("--out mymodel2/", "--out mymodel2/ --fault-flights 8 --free-flights 2"),)),
     "quadfdi daemon --listen udpin:0.0.0.0:14550 --alerts udpout:192.168.1.10:14550 --mcap /var/log/quadfdi/": Run(
         rewrite=(("0.0.0.0:14550", "127.0.0.1:{port}"), ("192.168.1.10:14550", "127.0.0.1:{port2}"),
                  ("/var/log/quadfdi/", "log/")), serve="listening on"),
@@ -123,10 +125,11 @@ def test_every_readme_command_runs(tmp_path: Path) -> None:
         for old, new in how.rewrite:
             text = text.replace(old, new.format(**filled))
         if how.serve is None:
-            done = subprocess.run(_argv(text), cwd=tmp_path, env=env, capture_output=True, text=True,
-                                  timeout=TIMEOUT_S)
-            assert done.returncode == 0, f"{command}\n{done.stderr[-2000:]}"
-            assert "Traceback" not in done.stderr, command
+            for part in text.split(" && "):
+                done = subprocess.run(_argv(part), cwd=tmp_path, env=env, capture_output=True, text=True,
+                                      timeout=TIMEOUT_S)
+                assert done.returncode == 0, f"{command}\n{done.stderr[-2000:]}"
+                assert "Traceback" not in done.stderr, command
         else:
             _serve(text, how.serve, tmp_path, env, command)
         if "--mcap /var/log/quadfdi/" in command:
@@ -134,6 +137,7 @@ def test_every_readme_command_runs(tmp_path: Path) -> None:
             assert len(logged) == 1, command
             filled["daemon_mcap"] = str(logged[0])
     assert (tmp_path / "mymodel" / "manifest.json").is_file() and (tmp_path / "events.jsonl").is_file()
+    assert (tmp_path / "mymodel2" / "hw.npz").read_bytes() == (tmp_path / "myhw" / "hw.npz").read_bytes()
 
 
 def _serve(text: str, ready: str, cwd: Path, env: dict, command: str) -> None:
