@@ -12,7 +12,7 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
-from pymavlink import mavutil
+from quadfdi.sim.connection import open_mavlink
 
 from .signing import Signer
 from .sources import Message
@@ -26,10 +26,7 @@ class MavutilLink:
     """A pymavlink connection as the daemon's link."""
 
     def __init__(self, url: str, signer: Signer | None = None, require_signed: bool = False) -> None:
-        try:
-            self.conn: Any = mavutil.mavlink_connection(url, autoreconnect=True)
-        except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds for a bad connection string
-            raise LinkError(f"{url!r}: cannot open: {exc}") from None
+        self.conn: Any = open_mavlink(url, LinkError, autoreconnect=True)
         if signer is not None:
             signer.verify(self.conn.mav, require_signed)
         self.endpoint = url

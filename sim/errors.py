@@ -1,8 +1,15 @@
-"""The project's one exception root and its specific kinds.
+"""The project's one exception root and its specific kinds, and the one-line reasons for files
+that cannot be read or written.
 
 Every error a user can cause (a bad file, a bad option, a corrupt model) is a `QuadfdiError`
 subclass whose message is a single line naming what is wrong; the CLI prints it and exits 2.
 """
+
+from __future__ import annotations
+
+import errno
+import os
+from pathlib import Path
 
 
 def unreadable(path: object, exc: OSError, expected: str) -> str:
@@ -15,9 +22,72 @@ def unreadable(path: object, exc: OSError, expected: str) -> str:
     return f"{path}: cannot read: {exc.strerror or exc}"
 
 
+def unwritable(path: object, exc: OSError) -> str:
+    """The one-line reason a file could not be created or written: its folder missing or not a
+    folder, a folder in its place, or the operating system's own word."""
+    parent = Path(os.fspath(path)).parent
+    if exc.errno == errno.ELOOP:  # opened with O_NOFOLLOW
+        return f"{path}: cannot write: is a symbolic link, which is not followed"
+    if isinstance(exc, FileNotFoundError):
+        return f"{path}: cannot write: no folder {parent}"
+    if isinstance(exc, NotADirectoryError):
+        return f"{path}: cannot write: {parent} is not a folder"
+    if isinstance(exc, IsADirectoryError):
+        return f"{path}: cannot write: is a folder, not a file"
+    return f"{path}: cannot write: {exc.strerror or exc}"
+
+
 class QuadfdiError(Exception):
     """Root of every error quadfdi raises on purpose."""
 
 
 class ScenarioError(QuadfdiError, ValueError):
     """A flight description (JSON file or CLI flags) is malformed or out of range."""
+
+
+class OutputError(QuadfdiError):
+    """An output file (tlog, events, MCAP, model folder) that cannot be created or written."""
+
+
+def check_writable(path: str | Path) -> None:
+    """Refuse (OutputError) a file that could not be created or overwritten, before anything is
+    written anywhere: its folder missing or not a folder, a folder in its place, no permission. It
+    leaves nothing behind, so that a run can check all its outputs first and, refused, leave no
+    empty file; whether a new file can be made is tried (a nameless temporary file), since the
+    permission bits do not tell for root or on a read-only file system."""
+    path = Path(path)
+    parent = path.parent
+    if not parent.is_dir():
+        exc: OSError = NotADirectoryError() if parent.exists() else FileNotFoundError()
+        raise OutputError(unwritable(path, exc))
+    if path.is_dir():
+        raise OutputError(unwritable(path, IsADirectoryError()))
+    problem = cannot_create_in(parent) if not path.exists() else \
+        None if os.access(path, os.W_OK) else PermissionError(13, "Permission denied")
+    if problem is not None:
+        raise OutputError(unwritable(path, problem))
+
+
+def check_folder_writable(folder: str | Path) -> None:
+    """Refuse (OutputError) an output folder that could not be created (with its missing parents) or
+    written into, leaving nothing behind: the folder itself or its nearest existing ancestor must be a
+    folder in which a file can be made."""
+    folder = Path(folder)
+    existing = next(p for p in (folder, *folder.absolute().parents) if p.exists())
+    if not existing.is_dir():
+        raise OutputError(f"{folder}: cannot write: {existing} is not a folder")
+    problem = cannot_create_in(existing)
+    if problem is not None:
+        raise OutputError(f"{folder}: cannot write: {problem.strerror or problem}"
+                          + (f" ({existing})" if existing != folder else ""))
+
+
+def cannot_create_in(folder: Path) -> OSError | None:
+    """Why no file can be created in an existing folder (None: one can), found by making a temporary one."""
+    import tempfile
+
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            return None
+    except OSError as exc:
+        return exc

@@ -92,6 +92,9 @@ def load_scenario(path: str | Path) -> Scenario:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:  # a PNG, a .tlog given by mistake
+        raise ScenarioError(f"{path}: not a scenario file (not UTF-8 text: byte 0x{exc.object[exc.start]:02x} "
+                            f"at offset {exc.start}; expected JSON)") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

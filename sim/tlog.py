@@ -8,17 +8,22 @@ import struct
 from pathlib import Path
 from types import TracebackType
 
+from .errors import OutputError, unwritable
 from .run import FlightLog
 
 _STAMP = struct.Struct(">Q")
 
 
 class TlogWriter:
-    """Appends timestamped packets to a .tlog; use as a context manager so the file is closed."""
+    """Appends timestamped packets to a .tlog; use as a context manager so the file is closed.
+    A path that cannot be written is an OutputError (one line)."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        try:
+            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise OutputError(unwritable(self.path, exc)) from None
         self.packets = 0
 
     def write(self, unix_us: int, packet: bytes) -> None:
@@ -57,4 +62,7 @@ def write_truth(path: str | Path, log: FlightLog, sysid: int, flight_end_s: floa
         for f in scenario.faults if f.onset_s <= end_of_flight
     ]
     truth = {"sysid": sysid, "flight_end_s": end_of_flight, "scenario": scenario.to_dict(), "faults": faults}
-    Path(path).write_text(json.dumps(truth, indent=2) + "\n", encoding="utf-8")
+    try:
+        Path(path).write_text(json.dumps(truth, indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise OutputError(unwritable(path, exc)) from None
