@@ -46,6 +46,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from quadfdi.models.classifier import CLASSES
+from quadfdi.sim.errors import OutputError, cannot_create_in, check_writable, unwritable
 from quadfdi.sim.plant import OUTPUTS
 
 RAW_TOPIC = "/mavlink/raw"
@@ -247,21 +248,54 @@ def open_for_writing(path: str | Path, *, append: bool = False) -> BinaryIO:
     return os.fdopen(os.open(path, flags, 0o644), "ab" if append else "wb")
 
 
-def _open_log(path: str | Path) -> tuple[Path, BinaryIO]:
-    """Create the log file for `--mcap PATH` (and any missing folders above it); in a folder, claim a fresh
-    name atomically (O_EXCL), so two runs starting in the same second get different files."""
+def check_mcap_target(path: str | Path) -> Path | None:
+    """Refuse (OutputError, one line) an `--mcap PATH` that cannot be logged to, creating nothing. A file
+    needs an existing folder; a folder (see `_as_directory`) that does not exist yet needs an existing
+    parent, and is then the one folder opening the log creates: returned, so that the caller can say
+    so (None when nothing will be created)."""
     directory = _as_directory(path)
-    if directory is None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        return Path(path), open_for_writing(path)
-    directory.mkdir(parents=True, exist_ok=True)
-    candidates = _names(directory, None)
-    while True:
-        candidate = next(candidates)
-        try:
-            return candidate, open(candidate, "xb")
-        except FileExistsError:
-            pass
+    try:
+        if directory is None:
+            check_writable(path)
+            return None
+        if directory.is_dir():
+            problem = cannot_create_in(directory)
+            if problem is not None:
+                raise OutputError(unwritable(path, problem))
+            return None
+        if directory.exists():
+            raise OutputError(f"{path}: cannot write: {directory} is not a folder")
+        check_writable(directory)
+    except OutputError as exc:
+        raise OutputError(f"MCAP log {exc}") from None
+    return directory
+
+
+def _open_log(path: str | Path) -> tuple[Path, BinaryIO, Path | None]:
+    """Create the log file for `--mcap PATH` after `check_mcap_target`: the file itself, or in a folder
+    (created if it is missing, its parent never) a fresh name claimed atomically (O_EXCL), so two runs
+    starting in the same second get different files. Returns the file, its handle and the folder
+    created (or None); OutputError when it cannot be created."""
+    created = check_mcap_target(path)
+    directory = _as_directory(path)
+    target = Path(path) if directory is None else directory
+    try:
+        if directory is None:
+            return target, open_for_writing(path), None
+        if created is not None:
+            try:
+                directory.mkdir()
+            except FileExistsError:  # made meanwhile by another run
+                created = None
+        for candidate in _names(directory, None):
+            target = candidate
+            try:
+                return candidate, open(candidate, "xb"), created  # noqa: SIM115 - closed by McapLog
+            except FileExistsError:
+                pass
+    except OSError as exc:
+        raise OutputError(f"MCAP log {unwritable(target, exc)}") from None
+    raise AssertionError("unreachable: _names never ends")
 
 
 @dataclass(frozen=True)
@@ -283,9 +317,11 @@ _ALERTS = _Topic(ALERTS_TOPIC, "foxglove.Log", FOXGLOVE_LOG_SCHEMA)
 class McapLog:
     """Writes one MCAP file; every method returns quietly once a disk error has stopped the log.
 
-    `path` is a file or a folder (see `resolve_mcap_path`). `on_error` is called once, with a one-line
-    reason, when opening or writing fails; the reason stays in `error`. `clock` (monotonic s) times the
-    chunk flushes."""
+    `path` is a file or a folder (see `resolve_mcap_path`). A path that cannot be created or written is
+    refused at once (OutputError, one line) so that no run starts without the log it asked for; a
+    folder that was created for it is in `created`. `on_error` is called once, with a one-line reason,
+    when writing fails later (disk full, disk gone); the reason stays in `error`. `clock` (monotonic s)
+    times the chunk flushes."""
 
     def __init__(self, path: str | Path, *, chunk_size: int = DEFAULT_CHUNK_SIZE, flush_s: float = 1.0,
                  compression: Compression = "zstd", on_error: Callable[[str], Any] | None = None,
@@ -308,8 +344,8 @@ class McapLog:
         self._mavlink_topics: dict[str, _Topic] = {}
         self._pending = 0  # bytes of the open chunk's messages
         self._last_chunk = clock()
+        self.path, self._fh, self.created = _open_log(path)
         try:
-            self.path, self._fh = _open_log(path)
             self._writer = Writer(self._fh, chunk_size=_NO_SIZE_TRIGGER, compression=_COMPRESSION[compression])
             self._writer.start(profile="", library="quadfdi")
             self._fh.flush()  # the header on disk: even a file killed at once is recognisably MCAP
@@ -430,6 +466,11 @@ class McapLog:
 
     def _fail(self, exc: OSError) -> None:
         """Stop logging after a disk error: note it, report it once, let go of the file."""
+        where = f" ({exc.filename})" if exc.filename is not None and Path(exc.filename) != self.path else ""
+        self._stop(f"MCAP log {self.path}: {exc.strerror or exc}{where}; logging stopped")
+
+    def _stop(self, reason: str) -> None:
+        """Stop logging for `reason`: note it, report it once, let go of the file."""
         self._writer = None
         if self._fh is not None:
             try:
@@ -438,8 +479,7 @@ class McapLog:
                 pass  # the error that stops the log is already being reported
             self._fh = None
         if self.error is None:
-            where = f" ({exc.filename})" if exc.filename is not None and Path(exc.filename) != self.path else ""
-            self.error = f"MCAP log {self.path}: {exc.strerror or exc}{where}; logging stopped"
+            self.error = reason
             if self._on_error is not None:
                 self._on_error(self.error)
 
@@ -451,17 +491,24 @@ class McapLog:
 class RotatingLog:
     """MCAP files one after another in a directory: a new one starts when the current one has
     reached `max_bytes` on disk or is `max_s` old (either may be None: no limit). Same methods as
-    McapLog; after a disk error no new file is tried (it is reported once, by McapLog)."""
+    McapLog; the first file is refused like McapLog's, and after a disk error, or a next file that
+    cannot be created, no new file is tried (it is reported once, by McapLog)."""
 
     def __init__(self, directory: str | Path, *, max_bytes: int | None = None, max_s: float | None = None,
                  clock: Callable[[], float] = time.monotonic, **options: Any) -> None:
         self.directory = str(directory).rstrip("/") + "/"
         self.max_bytes, self.max_s, self._clock, self._options = max_bytes, max_s, clock, options
-        self.files: list[Path] = []
-        self._open()
+        self.current = McapLog(self.directory, clock=clock, **options)
+        self.created = self.current.created
+        self.files: list[Path] = [self.current.path]
+        self._started = clock()
 
     def _open(self) -> None:
-        self.current = McapLog(self.directory, clock=self._clock, **self._options)
+        try:
+            self.current = McapLog(self.directory, clock=self._clock, **self._options)
+        except OutputError as exc:
+            self.current._stop(f"{exc}; logging stopped")
+            return
         self.files.append(self.current.path)
         self._started = self._clock()
 

@@ -66,14 +66,15 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
         signer = Signer(load_key(cfg.signing_key), cfg.state_dir or _systemd_state_dir())
     stats = DaemonStats()
     with contextlib.ExitStack() as resources:  # whatever was opened is closed, however we leave
-        events_out = out
-        if cfg.events is not None:
-            events_out = resources.enter_context(_open_events(cfg.events))
+        # the sockets first: a taken port or a bad --alerts leaves no file behind
         link = open_link(cfg.listen, signer, cfg.require_signed)
         resources.callback(link.close)
         senders = [UdpSender(url) for url in cfg.alerts]
         for sender in senders:
             resources.callback(sender.close)
+        events_out = out
+        if cfg.events is not None:
+            events_out = resources.enter_context(_open_events(cfg.events))
 
         def send(data: bytes, sysid: int) -> None:
             if cfg.reply:
@@ -171,10 +172,14 @@ def _open_log(cfg: DaemonConfig, err: TextIO) -> McapLog | RotatingLog | None:
         _say(err, f"MCAP log stopped: {reason}; detection and alerts go on")
 
     if cfg.mcap_max_mb is None and cfg.mcap_max_h is None:
-        return McapLog(cfg.mcap, on_error=on_error)
-    return RotatingLog(cfg.mcap, on_error=on_error,
-                       max_bytes=None if cfg.mcap_max_mb is None else int(cfg.mcap_max_mb * 1e6),
-                       max_s=None if cfg.mcap_max_h is None else cfg.mcap_max_h * 3600.0)
+        log: McapLog | RotatingLog = McapLog(cfg.mcap, on_error=on_error)
+    else:
+        log = RotatingLog(cfg.mcap, on_error=on_error,
+                          max_bytes=None if cfg.mcap_max_mb is None else int(cfg.mcap_max_mb * 1e6),
+                          max_s=None if cfg.mcap_max_h is None else cfg.mcap_max_h * 3600.0)
+    if log.created is not None:
+        _say(err, f"created folder {log.created}")
+    return log
 
 
 def _open_events(path: Path) -> TextIO:

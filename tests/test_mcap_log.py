@@ -38,6 +38,7 @@ from quadfdi.daemon.mcap_log import (
 )
 from quadfdi.daemon.sources import McapSource, open_source
 from quadfdi.models.errors import DataError
+from quadfdi.sim.errors import OutputError
 
 START = 1_765_000_000.0
 NAN = float("nan")
@@ -313,23 +314,43 @@ def test_directory_mode_names_one_file_per_run(tmp_path: Path) -> None:
     assert all(len(list(read_mcap(log.path))) == 1 for log in runs)
 
 
-def test_unwritable_path_is_recorded_not_raised(tmp_path: Path) -> None:
-    reported: list[str] = []
-    msg = _received(lambda mav: [mav.attitude_encode(10, 0.1, 0.2, 0.3, 0, 0, 0)])[0]
+@pytest.mark.parametrize(("where", "reason"), [
+    ("notes.txt/run.mcap", "notes.txt is not a folder"), ("a/b/run.mcap", "no folder"),
+    ("a/b/", "no folder"), ("notes.txt/", "notes.txt is not a folder")])
+def test_a_path_that_cannot_be_written_is_refused_creating_nothing(tmp_path: Path, where: str, reason: str) -> None:
     (tmp_path / "notes.txt").write_text("a file, not a folder")
-    log = McapLog(tmp_path / "notes.txt" / "run.mcap", on_error=reported.append)
+    with pytest.raises(OutputError, match=reason) as refused:
+        McapLog(f"{tmp_path}/{where}")
+    assert str(refused.value).startswith(f"MCAP log {tmp_path}/") and "\n" not in str(refused.value)
+    assert sorted(os.listdir(tmp_path)) == ["notes.txt"]  # no folder made, no file
+
+
+def test_a_missing_log_folder_is_created_but_not_its_parent(tmp_path: Path) -> None:
+    with McapLog(f"{tmp_path}/logs/") as log:
+        log.state(START, 0.01, 1, [], 0, None)
+    assert log.created == tmp_path / "logs" and log.path.parent == tmp_path / "logs"
+    with McapLog(f"{tmp_path}/logs/") as again:  # the folder is there now: nothing to create
+        pass
+    assert again.created is None and McapLog(tmp_path / "run.mcap").created is None
+    with pytest.raises(OutputError, match=f"no folder {tmp_path}/none"):
+        RotatingLog(tmp_path / "none" / "logs", max_s=60.0)
+
+
+def test_a_rotation_that_cannot_create_its_file_stops_the_log_once(tmp_path: Path) -> None:
+    now, reported = [0.0], []
+    (tmp_path / "disk").mkdir()
+    log = RotatingLog(tmp_path / "disk" / "logs", max_s=60.0, clock=lambda: now[0], on_error=reported.append)
+    log.alert(START, 1.0, 6, "first", 1)
+    (tmp_path / "disk").rename(tmp_path / "gone")  # the disk goes away under the daemon
+    now[0] = 61.0
     for _ in range(3):
-        log.mavlink(START, msg, 0.01)
-        log.state(START, 0.01, 1, [], 0, None)
+        log.alert(START, 62.0, 6, "second", 1)
+        log.flush_if_due()
     log.close()
-    assert log.messages_written == 0 and log.error is not None and reported == [log.error]
-    assert "notes.txt/run.mcap" in log.error and "\n" not in log.error
-
-
-def test_missing_folders_are_created(tmp_path: Path) -> None:
-    with McapLog(tmp_path / "a" / "b" / "run.mcap") as log:
-        log.state(START, 0.01, 1, [], 0, None)
-    assert log.error is None and len(list(read_mcap(tmp_path / "a" / "b" / "run.mcap"))) == 1
+    assert len(reported) == 1 and "cannot write" in reported[0] and log.error == reported[0]
+    assert log.files == [tmp_path / "disk" / "logs" / log.files[0].name] and not (tmp_path / "disk").exists()
+    kept = [json.loads(m.data)["message"] for _, m in read_mcap(tmp_path / "gone" / "logs" / log.files[0].name)]
+    assert kept == ["first", "second"]  # written before the rotation was due; the first file is whole
 
 
 def test_disk_full_stops_the_log_not_the_caller(tmp_path: Path) -> None:
@@ -382,8 +403,6 @@ def test_a_symlink_at_the_log_path_is_not_followed(tmp_path: Path) -> None:
     target = tmp_path / "precious.txt"
     target.write_text("keep me")
     (tmp_path / "run.mcap").symlink_to(target)
-    errors: list[str] = []
-    log = McapLog(tmp_path / "run.mcap", on_error=errors.append)
-    log.close()
+    with pytest.raises(OutputError, match="run.mcap: cannot write: is a symbolic link, which is not followed"):
+        McapLog(tmp_path / "run.mcap")
     assert target.read_text() == "keep me"
-    assert len(errors) == 1 and "run.mcap" in errors[0]
