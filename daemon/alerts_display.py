@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 from typing import Any, TextIO
 
 import click
-from pymavlink import mavutil
 
+from quadfdi.sim.connection import open_mavlink
 from quadfdi.sim.errors import QuadfdiError
 
 from .alerter import Severity
@@ -243,14 +243,8 @@ class AlertBoard:
 
 def open_connection(url: str) -> Any:
     """A pymavlink connection for any mavlink_connection string (udpin:, udpout:, tcp:, a log file...);
-    a string it cannot open is a one-line ListenError."""
-    try:
-        return mavutil.mavlink_connection(url)
-    except ImportError:  # pymavlink takes any string it does not recognise for a serial port, which needs pyserial
-        raise ListenError(f"cannot open {url!r}: not a udpin:/udpout:/tcp:/tcpin: address or an existing log "
-                          "file (serial ports need pyserial, which is not installed)") from None
-    except (OSError, ValueError, OverflowError) as exc:  # OverflowError: a port beyond 65535
-        raise ListenError(f"cannot open {url!r}: {exc}") from None
+    a string it cannot open (a taken or out-of-range port among them) is a one-line ListenError."""
+    return open_mavlink(url, ListenError)
 
 
 def _write(out: TextIO, lines: list[str]) -> None:
@@ -259,11 +253,10 @@ def _write(out: TextIO, lines: list[str]) -> None:
         out.flush()
 
 
-def run_alerts(url: str, out: TextIO, stop: threading.Event | None = None, color: bool = False) -> None:
-    """Print the alerts arriving on `url` to `out` until `stop` is set or Ctrl-C, then the unfinished
-    chunked messages; the connection is closed however the loop ends. Ctrl-C returns normally: stopping
-    is the display's normal end, not a failure. Raises ListenError if `url` cannot be opened."""
-    conn = open_connection(url)
+def show_alerts(conn: Any, url: str, out: TextIO, stop: threading.Event | None = None, color: bool = False) -> None:
+    """Print the alerts arriving on the open connection `conn` (opened from `url`) to `out` until `stop`
+    is set or Ctrl-C, then the unfinished chunked messages, also on Ctrl-C, which is then raised
+    again (the CLI says so and exits 130); the connection is closed however the loop ends."""
     board = AlertBoard(color=color)
     try:
         _write(out, [f"listening on {url} (Ctrl-C to stop)"])
@@ -272,10 +265,16 @@ def run_alerts(url: str, out: TextIO, stop: threading.Event | None = None, color
             now = time.time()
             _write(out, (board.feed(msg, now) if msg is not None else []) + board.flush(now))
     except KeyboardInterrupt:
-        pass
+        _write(out, board.drain())
+        raise
     finally:
         conn.close()
     _write(out, board.drain())
+
+
+def run_alerts(url: str, out: TextIO, stop: threading.Event | None = None, color: bool = False) -> None:
+    """Open `url` and show its alerts (see `show_alerts`). Raises ListenError if `url` cannot be opened."""
+    show_alerts(open_connection(url), url, out, stop, color)
 
 
 @click.command("alerts")
@@ -285,13 +284,14 @@ def run_alerts(url: str, out: TextIO, stop: threading.Event | None = None, color
 def alerts(listen: str, color: bool | None) -> None:
     """Show every STATUSTEXT received and the active FDI faults per vehicle, until Ctrl-C.
 
-    Exits 0 on Ctrl-C (the normal way to stop a display) and when the reader of a pipe goes away
-    (e.g. `| head`); a connection string that cannot be opened is a usage error (exit 2).
+    Ctrl-C ends it with exit 130, like every quadfdi command; the reader of a pipe going away (e.g.
+    `| head`) with exit 0. A connection string that cannot be opened (a taken port, say) is one line,
+    exit 2.
     """
     try:
         run_alerts(listen, sys.stdout, color=sys.stdout.isatty() if color is None else color)
     except ListenError as exc:
-        raise click.BadParameter(str(exc), param_hint="--listen") from None
+        raise ListenError(f"--listen: {exc}") from None
     except BrokenPipeError:
         # Point stdout at /dev/null so that the interpreter's final flush does not fail again.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
