@@ -13,7 +13,6 @@ measures what a user gets from `quadfdi replay` on that flight's tlog. Scoring a
 from __future__ import annotations
 
 import json
-import multiprocessing
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,6 +31,7 @@ from .dataset import HELDOUT_SEED, FlightSpec, heldout_suite
 from .decision import EventKind
 from .errors import DataError
 from .pipeline import Pipeline
+from .pool import flight_pool
 
 #: Built-in suites: name -> (kinds, fault flights per sensor x size x sign cell, fault-free hours,
 #: seed, IMU noise). `heldout-fresh` is `heldout` drawn again from seeds nobody looked at during
@@ -187,9 +187,8 @@ def evaluate(suite: str, model: str | None = None, progress: Progress | None = N
     Bundle.load(model)  # refuse a bad model before flying anything
     specs = suite_specs(suite)
     start = time.perf_counter()
-    workers = workers or min(2, multiprocessing.cpu_count())
     results = []
-    with multiprocessing.get_context("fork").Pool(workers, _init, (model,)) as pool:
+    with flight_pool(workers, _init, (model,)) as pool:
         for i, result in enumerate(pool.imap(_run, specs, chunksize=2)):
             results.append(result)
             if progress and ((i + 1) % 20 == 0 or i + 1 == len(specs)):

@@ -14,7 +14,6 @@
 from __future__ import annotations
 
 import hashlib
-import multiprocessing
 import platform
 import time
 from collections.abc import Callable
@@ -30,6 +29,7 @@ from .classifier import CLASSES, MLP
 from .dataset import FlightSpec, labels, training_suite
 from .flight import Flight
 from .hammerstein_wiener import HammersteinWiener, fit_percent
+from .pool import flight_pool
 from .residuals import ACCEL_HORIZONS, FEATURES, ModelArrays, flight_features
 
 #: Classifier inputs of the product's default model and of the paper's baseline.
@@ -86,11 +86,9 @@ def _flight_rows(job: tuple[ModelArrays, FlightSpec]) -> tuple[np.ndarray, np.nd
 def featurise(model: ModelArrays, specs: list[FlightSpec], progress: Progress | None = None,
               workers: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Fly every spec and return its (features, labels, weights); parallel over `workers` processes."""
-    workers = workers or min(2, multiprocessing.cpu_count())
     out = []
     jobs = [(model, s) for s in specs]
-    ctx = multiprocessing.get_context("fork")
-    with ctx.Pool(workers) as pool:
+    with flight_pool(workers) as pool:
         for i, rows in enumerate(pool.imap(_flight_rows, jobs, chunksize=4)):
             out.append(rows)
             if progress and ((i + 1) % 50 == 0 or i + 1 == len(jobs)):
