@@ -1,19 +1,28 @@
 """The `quadfdi` command: one click group; each subcommand is a thin layer over the library.
 
-Errors a user can cause are QuadfdiError: printed as one line `quadfdi: error: ...`, exit code 2.
+Every subcommand ends the same way, here in the group: an error a user can cause (QuadfdiError, or a
+bad option) is one line `quadfdi: error: ...` and exit code 2; Ctrl-C is one line saying what was
+written (`replay: interrupted after 12345 messages; wrote run.mcap, events.jsonl`) and exit code 130.
+The commands that write files as they go (sim, demo, daemon, replay) take the first Ctrl-C as a
+request to stop at their next step, so that their files are finished; a second one stops at once.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import click
 
-from quadfdi.sim.errors import QuadfdiError
+from quadfdi.sim.errors import OutputError, QuadfdiError, check_folder_writable, check_writable, unwritable
 from quadfdi.sim.faults import MOTORS, SENSORS, FaultKind
 from quadfdi.sim.scenario import QUICK_REFERENCES, build_scenario
 from quadfdi.sim.stream import FlightSummary, fly
@@ -23,15 +32,71 @@ from .demo import run_demo
 from .plot import plot
 
 
+@dataclass
+class _Run:
+    """What the running subcommand has written and how far it got: the line Ctrl-C ends it with."""
+
+    files: list[str] = field(default_factory=list)
+    progress: str = ""
+
+    def wrote(self, *paths: object) -> None:
+        """Note files being written (None: not one), each once, in order."""
+        for path in paths:
+            if path is not None and str(path) not in self.files:
+                self.files.append(str(path))
+
+    def interrupted(self, command: str) -> str:
+        """`COMMAND: interrupted PROGRESS; wrote A, B` (or `nothing written`)."""
+        done = f" {self.progress}" if self.progress else ""
+        wrote = f"wrote {', '.join(self.files)}" if self.files else "nothing written"
+        return f"{command}: interrupted{done}; {wrote}"
+
+
+def _run() -> _Run:
+    """The record of the running subcommand (see `_Run`)."""
+    return click.get_current_context().find_root().ensure_object(_Run)
+
+
 class _Group(click.Group):
-    """Turns QuadfdiError into a one-line message and exit code 2 for every subcommand."""
+    """Ends every subcommand the same way: QuadfdiError and usage errors as one line `quadfdi: error:
+    ...` and exit code 2, Ctrl-C as one line saying what was written and exit code 130."""
 
     def invoke(self, ctx: click.Context) -> Any:
+        run = ctx.ensure_object(_Run)
         try:
             return super().invoke(ctx)
         except QuadfdiError as exc:
-            click.echo(f"quadfdi: error: {exc}", err=True)
-            sys.exit(2)
+            _fail(str(exc))
+        except click.UsageError as exc:
+            where = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
+            _fail(exc.format_message() + where)
+        except KeyboardInterrupt:
+            click.echo(run.interrupted(ctx.invoked_subcommand or ctx.info_name or "quadfdi"), err=True)
+            sys.exit(130)
+
+
+def _fail(message: str) -> None:
+    click.echo(f"quadfdi: error: {message}", err=True)
+    sys.exit(2)
+
+
+@contextlib.contextmanager
+def _ctrl_c_stops(stop: threading.Event) -> Iterator[threading.Event]:
+    """While inside, the first Ctrl-C only sets `stop` (and the event yielded), so that the command ends
+    at its next step with its files finished; a second Ctrl-C interrupts at once."""
+    pressed = threading.Event()
+
+    def handler(_signum: int, _frame: Any) -> None:
+        if pressed.is_set():
+            raise KeyboardInterrupt
+        pressed.set()
+        stop.set()
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield pressed
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
@@ -137,14 +202,19 @@ def sim(scenario: Path | None, reference: str | None, duration: float | None, ra
     sc = build_scenario(scenario, reference=reference, duration=duration, rate=rate, seed=seed,
                         plant=plant, switching=switching, noise=noise_pairs, wind=wind_values,
                         faults=fault_dicts)
-    summary = fly(sc, sysid=sysid, tlog=tlog, udp=udp, speed=speed,
-                  progress=None if as_json else sys.stderr)
+    stop = threading.Event()
+    with _ctrl_c_stops(stop):
+        summary = fly(sc, sysid=sysid, tlog=tlog, udp=udp, speed=speed,
+                      progress=None if as_json else sys.stderr, stop=stop)
     if as_json:
         click.echo(json.dumps(summary.to_dict(), indent=2))
     else:
         _print_summary(summary)
     if summary.interrupted:
-        sys.exit(130)
+        run = _run()
+        run.wrote(summary.tlog, summary.truth)
+        run.progress = f"at t = {summary.flight_s:.1f} s after {summary.packets} packets"
+        raise KeyboardInterrupt  # the group says what was written and exits 130
 
 
 def _print_summary(s: FlightSummary) -> None:
@@ -169,8 +239,8 @@ def _print_summary(s: FlightSummary) -> None:
 @click.option("--speed", type=float, default=1.0, show_default=True,
               help="Run this many times faster than real time.")
 @click.option("--duration", type=float, default=60.0, show_default=True, help="Flight length, s.")
-@click.option("--port", type=click.IntRange(1024, 65535), default=14550, show_default=True,
-              help="Loopback UDP port the simulator streams to.")
+@click.option("--port", type=click.IntRange(1024, 65534), default=14550, show_default=True,
+              help="Loopback UDP port the simulator streams to (the alert display listens on the next one).")
 @click.option("--tlog", type=click.Path(dir_okay=False, path_type=Path), default=Path("demo.tlog"),
               show_default=True, help="Where the simulator records the stream it sends.")
 @click.option("--mcap", type=click.Path(path_type=Path), default=Path("demo.mcap"), show_default=True,
@@ -182,8 +252,16 @@ def demo(speed: float, duration: float, port: int, tlog: Path, mcap: Path) -> No
     if speed <= 0:
         raise click.BadParameter(f"must be > 0, got {speed:g}", param_hint="--speed")
     started = time.monotonic()
-    flown, stats = run_demo(speed=speed, duration=duration, port=port, tlog=tlog, mcap=mcap, out=sys.stdout,
-                            color=sys.stdout.isatty())
+    stop = threading.Event()
+    with _ctrl_c_stops(stop):
+        done = run_demo(speed=speed, duration=duration, port=port, tlog=tlog, mcap=mcap, out=sys.stdout,
+                        color=sys.stdout.isatty(), stop=stop)
+    flown, stats = done.flown, done.stats
+    if flown.interrupted:
+        run = _run()
+        run.wrote(*done.files)
+        run.progress = f"at t = {flown.flight_s:.1f} s after {flown.packets} packets"
+        raise KeyboardInterrupt  # the group says what was written and exits 130
     click.echo(f"demo done in {time.monotonic() - started:.1f} s: {flown.packets} packets sent (tlog {tlog}), "
                f"{stats.messages} received by the daemon, {len(stats.events)} events, MCAP {stats.mcap}")
 
@@ -219,10 +297,8 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
 
     if bool(data) == sim_paper:
         raise click.UsageError("give DATA files or --sim-paper (one of the two)")
-
-    def progress(message: str) -> None:
-        click.echo(f"identify: {message}", err=True)
-
+    check_folder_writable(out_dir)  # before the work, not after it
+    progress = _progress("identify")
     if sim_paper:
         report = identify_sim_paper(max_nfev=max_nfev, progress=progress)
     else:
@@ -244,9 +320,23 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
 
 
 def _progress(prefix: str):
+    """A progress callback printing `PREFIX: message` on stderr; the latest message is also what a Ctrl-C
+    line says the command got through."""
+    run = _run()
+
     def say(message: str) -> None:
+        run.progress = f"({message})"
         click.echo(f"{prefix}: {message}", err=True)
     return say
+
+
+@contextlib.contextmanager
+def _writing_into(folder: Path) -> Iterator[None]:
+    """Turns an OSError while writing into `folder` into a one-line OutputError."""
+    try:
+        yield
+    except OSError as exc:
+        raise OutputError(unwritable(exc.filename or folder, exc)) from None
 
 
 @main.command()
@@ -278,17 +368,20 @@ def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, basel
     from quadfdi.models.training import train as run_training
     from quadfdi.models.training import train_paper
 
+    check_folder_writable(out_dir)  # before the work, not after it
     say = _progress("train")
     if paper:
         report = train_paper(seed, say)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "paper.json").write_text(json.dumps(report, indent=2) + "\n")
+        with _writing_into(out_dir):
+            out_dir.mkdir(parents=True, exist_ok=True)
+            (out_dir / "paper.json").write_text(json.dumps(report, indent=2) + "\n")
         click.echo(json.dumps(report) if as_json else
                    f"paper protocol: {report['rows']} rows, random row split; accuracy "
                    + ", ".join(f"{k} {100 * v:.1f} %" for k, v in report["accuracy"].items()))
         return
     result = run_training(seed=seed, n_fault=fault_flights, n_free=free_flights, baseline=baseline, progress=say)
-    result.bundle.save(out_dir)
+    with _writing_into(out_dir):
+        result.bundle.save(out_dir)
     say(f"wrote {out_dir} in {result.seconds:.0f} s")
     summary = {"out": str(out_dir), "seconds": round(result.seconds, 1), "flights": result.flights,
                "tick_accuracy": result.accuracy, "features": len(result.bundle.features)}
@@ -363,13 +456,15 @@ def daemon(config_path: Path | None, **flags: Any) -> None:
       quadfdi daemon --listen udpin:0.0.0.0:14550 --alerts udpout:192.168.1.10:14550
       quadfdi daemon --listen udpin:127.0.0.1:14550 --mcap /var/log/quadfdi/ --events events.jsonl
     """
-    import signal
-    import threading
-
     from .config import resolve
+    from .mcap_log import check_mcap_target
     from .service import run_daemon
 
     cfg, _ = resolve(flags, config_path)
+    if cfg.events is not None:  # both outputs checked before either is created
+        check_writable(cfg.events)
+    if cfg.mcap is not None:
+        check_mcap_target(cfg.mcap)
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
 
@@ -378,14 +473,17 @@ def daemon(config_path: Path | None, **flags: Any) -> None:
                    + (f", alerts also to {', '.join(cfg.alerts)}" if cfg.alerts else ""), err=True)
 
     try:
-        stats = run_daemon(cfg, stop=stop, on_ready=ready)
-    except KeyboardInterrupt:
-        click.echo("daemon: interrupted", err=True)
-        sys.exit(130)
+        with _ctrl_c_stops(stop) as pressed:
+            stats = run_daemon(cfg, stop=stop, on_ready=ready)
     finally:
         signal.signal(signal.SIGTERM, previous)
-    click.echo(f"daemon: stopped after {stats.messages} messages, {len(stats.events)} events"
-               + (f", MCAP {stats.mcap}" if stats.mcap else ""), err=True)
+    done = f"after {stats.messages} messages, {len(stats.events)} events"
+    if pressed.is_set():
+        run = _run()
+        run.wrote(stats.mcap, cfg.events)
+        run.progress = done
+        raise KeyboardInterrupt  # the group says what was written and exits 130
+    click.echo(f"daemon: stopped {done}" + (f", MCAP {stats.mcap}" if stats.mcap else ""), err=True)
 
 
 @main.group()
@@ -437,9 +535,11 @@ def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_
       quadfdi replay flight.tlog
       quadfdi replay run.mcap --events events.jsonl --json
     """
+    import io
+
     from quadfdi.models.bundle import Bundle
 
-    from .mcap_log import McapLog
+    from .mcap_log import McapLog, check_mcap_target, open_for_writing
     from .monitor import replay as run_replay
     from .sources import open_source
 
@@ -447,11 +547,31 @@ def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_
         raise click.UsageError("--json prints the summary on stdout: give --events FILE for the events")
     bundle = Bundle.load(model_dir)
     source = open_source(flight)
+    if events_path is not None:  # both outputs checked before either is created
+        check_writable(events_path)
+    if mcap_path is not None:
+        check_mcap_target(mcap_path)
+    run = _run()
     log = McapLog(mcap_path) if mcap_path is not None else None
-    out = open(events_path, "w") if events_path is not None else sys.stdout  # noqa: SIM115
+    if log is not None:
+        run.wrote(log.path)
+        if log.created is not None:
+            click.echo(f"replay: created folder {log.created}", err=True)
+    out = sys.stdout
+    if events_path is not None:
+        try:
+            out = io.TextIOWrapper(open_for_writing(events_path), encoding="utf-8")
+        except OSError as exc:
+            if log is not None:
+                log.close()
+            raise OutputError(unwritable(events_path, exc)) from None
+        run.wrote(events_path)
+    stop = threading.Event()
     try:
-        summary = run_replay(bundle, source, on_event=lambda e: (out.write(e.to_json() + "\n"), out.flush()),
-                             log=log, progress=sys.stderr if sys.stderr.isatty() else None)
+        with _ctrl_c_stops(stop) as pressed:
+            summary = run_replay(bundle, _UntilStopped(source, stop),
+                                 on_event=lambda e: (out.write(e.to_json() + "\n"), out.flush()),
+                                 log=log, progress=sys.stderr if sys.stderr.isatty() else None)
     finally:
         if out is not sys.stdout:
             out.close()
@@ -461,3 +581,30 @@ def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_
         click.echo(json.dumps(summary.to_dict()))
     else:
         click.echo(summary.table(), err=True)
+    if log is not None and log.error is not None:
+        raise OutputError(log.error)
+    if pressed.is_set():
+        run.progress = f"after {summary.messages} messages"
+        raise KeyboardInterrupt  # the group says what was written and exits 130
+
+
+class _UntilStopped:
+    """A source that ends early, between two messages, once `stop` is set (Ctrl-C); it keeps the
+    source's `fraction` (how far through its file it is) for replay's progress bar."""
+
+    def __init__(self, source: Iterable[Any], stop: threading.Event) -> None:
+        self._source, self._stop = source, stop
+        if hasattr(source, "fraction"):
+            self.fraction = source.fraction
+
+    def __iter__(self) -> Iterator[Any]:
+        items = iter(self._source)
+        try:
+            for item in items:
+                if self._stop.is_set():
+                    return
+                yield item
+        finally:
+            close = getattr(items, "close", None)
+            if close is not None:
+                close()
