@@ -33,3 +33,21 @@ def scenario(**fields) -> Scenario:
             "reference": json.loads(EXAMPLE_SCENARIO)["reference"]}
     base.update(fields)
     return Scenario.from_dict(base)
+
+
+def two_free_ports() -> int:
+    """A port p such that p and p + 1 are both free on loopback (the demo uses both)."""
+    import socket
+
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a, \
+                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
+            a.bind(("127.0.0.1", 0))
+            port = a.getsockname()[1]
+            if port < 65535:
+                try:
+                    b.bind(("127.0.0.1", port + 1))
+                except OSError:
+                    continue
+                return port
+    raise RuntimeError("no two consecutive free UDP ports")

@@ -23,10 +23,10 @@ from quadfdi.daemon.alerts_display import (
     CHUNK_LEN,
     AlertBoard,
     ListenError,
-    alerts,
     run_alerts,
     severity_name,
 )
+from quadfdi.daemon.cli import main
 
 T0 = 1_700_000_000.25
 LINE = re.compile(r"^\d\d:\d\d:\d\d\.\d{3}  sys (\d+) comp (\d+)  (\S+) +(.*)$")
@@ -288,11 +288,11 @@ def test_run_alerts_refuses_what_it_cannot_open() -> None:
 
 
 @pytest.mark.parametrize("url", ["udpin:14551", "no-such-device", "udpin:127.0.0.1:99999"])
-def test_cli_bad_listen_is_a_one_line_usage_error(url: str) -> None:
-    result = CliRunner().invoke(alerts, ["--listen", url])
+def test_cli_bad_listen_is_one_line_exit_2(url: str) -> None:
+    result = CliRunner().invoke(main, ["alerts", "--listen", url])
     assert result.exit_code == 2, result.output
-    errors = [line for line in result.output.splitlines() if line.startswith("Error:")]
-    assert len(errors) == 1 and errors[0].startswith(f"Error: Invalid value for --listen: cannot open '{url}'")
+    assert result.stderr.splitlines() == [result.stderr.strip()], result.stderr
+    assert result.stderr.startswith(f"quadfdi: error: --listen: cannot open '{url}'")
     assert "Traceback" not in result.output
 
 
@@ -300,9 +300,10 @@ class Alerts:
     """`alerts` in a child process (so that it gets a real SIGINT and a real pipe), stdout piped back."""
 
     def __init__(self, port: int, *args: str) -> None:
-        code = "from quadfdi.daemon.alerts_display import alerts; alerts(prog_name='quadfdi alerts')"
+        code = "from quadfdi.daemon.cli import main; main(prog_name='quadfdi')"
         self.port = port
-        self.proc = subprocess.Popen([sys.executable, "-c", code, "--listen", f"udpin:127.0.0.1:{port}", *args],
+        self.proc = subprocess.Popen([sys.executable, "-c", code, "alerts", "--listen", f"udpin:127.0.0.1:{port}",
+                                      *args],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
         self._selector = selectors.DefaultSelector()
         self._selector.register(self.proc.stdout, selectors.EVENT_READ)
@@ -332,15 +333,15 @@ def child():
         a.close()
 
 
-def test_cli_ctrl_c_exits_0(child) -> None:
+def test_cli_ctrl_c_exits_130_like_every_command(child) -> None:
     a = child("--color")
     assert a.readline().startswith("listening on udpin:127.0.0.1:")
     a.send(packet(b"FDI: pitch sensor fault (p=0.90)", 2))
     line = a.readline()
     assert line.startswith("\x1b[31m") and "[FDI] FDI: pitch sensor fault" in line  # --color, though piped
     a.proc.send_signal(signal.SIGINT)
-    assert a.proc.wait(timeout=5) == 0
-    assert "Traceback" not in a.proc.stderr.read()
+    assert a.proc.wait(timeout=5) == 130
+    assert a.proc.stderr.read() == "alerts: interrupted; nothing written\n"
 
 
 def test_cli_reader_going_away_exits_quietly(child) -> None:
