@@ -62,8 +62,12 @@ def check_writable(path: str | Path) -> None:
         raise OutputError(unwritable(path, exc))
     if path.is_dir():
         raise OutputError(unwritable(path, IsADirectoryError()))
-    problem = cannot_create_in(parent) if not path.exists() else \
-        None if os.access(path, os.W_OK) else PermissionError(13, "Permission denied")
+    if not path.exists():
+        problem = cannot_create_in(parent)
+    elif path.is_file():
+        problem = _cannot_open_for_writing(path)
+    else:  # a device or a pipe: opening it could block or have effects
+        problem = None if os.access(path, os.W_OK) else PermissionError(errno.EACCES, "Permission denied")
     if problem is not None:
         raise OutputError(unwritable(path, problem))
 
@@ -80,6 +84,16 @@ def check_folder_writable(folder: str | Path) -> None:
     if problem is not None:
         raise OutputError(f"{folder}: cannot write: {problem.strerror or problem}"
                           + (f" ({existing})" if existing != folder else ""))
+
+
+def _cannot_open_for_writing(path: Path) -> OSError | None:
+    """Why an existing regular file cannot be written (None: it can), found by opening it to append,
+    which changes nothing in it."""
+    try:
+        os.close(os.open(path, os.O_WRONLY | os.O_APPEND))
+    except OSError as exc:
+        return exc
+    return None
 
 
 def cannot_create_in(folder: Path) -> OSError | None:

@@ -38,7 +38,21 @@ def where(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
         taken.bind(("127.0.0.1", 0))
         yield {"tmp": str(tmp), "ro": str(_read_only_folder(tmp_path_factory)), "tlog": str(tlog),
-               "taken": str(taken.getsockname()[1]), "free": str(two_free_ports())}
+               "ro_file": str(_read_only_file(tmp)), "taken": str(taken.getsockname()[1]),
+               "free": str(two_free_ports())}
+
+
+def _read_only_file(tmp: Path) -> Path:
+    """A file this process cannot open for writing: mode 0444, or (as root) a read-only sysfs attribute."""
+    path = tmp / "read-only.jsonl"
+    path.write_text("{}\n")
+    path.chmod(0o444)
+    for candidate in (path, Path("/sys/kernel/notes")):
+        try:
+            os.close(os.open(candidate, os.O_WRONLY | os.O_APPEND))
+        except OSError:
+            return candidate
+    pytest.skip("no file here refuses to be opened for writing (root, and no /sys)")
 
 
 def _read_only_folder(factory: pytest.TempPathFactory) -> Path:
@@ -100,6 +114,8 @@ IN_PROCESS: list[tuple[str, list[str], str, list[str]]] = [
      "nowhere/e.jsonl: cannot write: no folder", ["nowhere", "r1.mcap"]),
     ("replay-events-read-only", ["replay", "{tlog}", "--events", "{ro}/e.jsonl", "--mcap", "{tmp}/r2.mcap"],
      "e.jsonl: cannot write: ", ["r2.mcap"]),
+    ("replay-events-read-only-file", ["replay", "{tlog}", "--events", "{ro_file}", "--mcap", "{tmp}/r3.mcap"],
+     "{ro_file}: cannot write: Permission denied", ["r3.mcap"]),
     ("replay-events-under-a-file", ["replay", "{tlog}", "--events", "{tmp}/notes.txt/e.jsonl"],
      "notes.txt is not a folder", []),
     ("replay-mcap-read-only", ["replay", "{tlog}", "--mcap", "{ro}/r.mcap", "--events", "{tmp}/e1.jsonl"],
