@@ -83,8 +83,12 @@ def _fail(message: str) -> None:
 @contextlib.contextmanager
 def _ctrl_c_stops(stop: threading.Event) -> Iterator[threading.Event]:
     """While inside, the first Ctrl-C only sets `stop` (and the event yielded), so that the command ends
-    at its next step with its files finished; a second Ctrl-C interrupts at once."""
+    at its next step with its files finished; a second Ctrl-C interrupts at once. (Signal handlers
+    belong to the main thread: called from another one, Ctrl-C is left as it is.)"""
     pressed = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield pressed
+        return
 
     def handler(_signum: int, _frame: Any) -> None:
         if pressed.is_set():
@@ -203,14 +207,14 @@ def sim(scenario: Path | None, reference: str | None, duration: float | None, ra
                         plant=plant, switching=switching, noise=noise_pairs, wind=wind_values,
                         faults=fault_dicts)
     stop = threading.Event()
-    with _ctrl_c_stops(stop):
+    with _ctrl_c_stops(stop) as pressed:
         summary = fly(sc, sysid=sysid, tlog=tlog, udp=udp, speed=speed,
                       progress=None if as_json else sys.stderr, stop=stop)
     if as_json:
         click.echo(json.dumps(summary.to_dict(), indent=2))
     else:
         _print_summary(summary)
-    if summary.interrupted:
+    if summary.interrupted or pressed.is_set():
         run = _run()
         run.wrote(summary.tlog, summary.truth)
         run.progress = f"at t = {summary.flight_s:.1f} s after {summary.packets} packets"
@@ -253,11 +257,11 @@ def demo(speed: float, duration: float, port: int, tlog: Path, mcap: Path) -> No
         raise click.BadParameter(f"must be > 0, got {speed:g}", param_hint="--speed")
     started = time.monotonic()
     stop = threading.Event()
-    with _ctrl_c_stops(stop):
+    with _ctrl_c_stops(stop) as pressed:
         done = run_demo(speed=speed, duration=duration, port=port, tlog=tlog, mcap=mcap, out=sys.stdout,
                         color=sys.stdout.isatty(), stop=stop)
     flown, stats = done.flown, done.stats
-    if flown.interrupted:
+    if flown.interrupted or pressed.is_set():
         run = _run()
         run.wrote(*done.files)
         run.progress = f"at t = {flown.flight_s:.1f} s after {flown.packets} packets"

@@ -204,3 +204,24 @@ def test_a_tlog_written_as_fast_as_the_cpu_goes_stops_at_a_sample(tmp_path: Path
     assert truth["flight_end_s"] == pytest.approx(5.0) and [f["sensor"] for f in truth["faults"]] == ["z"]
     nothing = write_tlog(log, tmp_path / "none.tlog", stop=_SetAfter(1))
     assert nothing.interrupted and nothing.packets == 0 and nothing.flight_s == 0.0
+
+
+def test_ctrl_c_in_the_demo_after_its_flight_still_ends_130(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ctrl-C in the demo's last second (the daemon lingering for late alerts): the flight is whole, but
+    the run was still stopped by the user."""
+    from click.testing import CliRunner
+
+    import quadfdi.daemon.cli as cli
+    from quadfdi.daemon.demo import DemoRun
+    from quadfdi.daemon.service import DaemonStats
+    from quadfdi.sim.stream import StreamResult
+
+    def flown_then_ctrl_c(**_kwargs: object) -> DemoRun:
+        os.kill(os.getpid(), signal.SIGINT)  # taken by the CLI's handler: it only asks to stop
+        time.sleep(0.1)
+        return DemoRun(StreamResult(600, 60.0), DaemonStats(messages=600), (tmp_path / "d.tlog",))
+
+    monkeypatch.setattr(cli, "run_demo", flown_then_ctrl_c)
+    result = CliRunner().invoke(cli.main, ["demo", "--tlog", str(tmp_path / "d.tlog")])
+    assert result.exit_code == 130, result.output
+    assert result.stderr == f"demo: interrupted at t = 60.0 s after 600 packets; wrote {tmp_path / 'd.tlog'}\n"
