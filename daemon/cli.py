@@ -608,12 +608,18 @@ def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_
 
 class _UntilStopped:
     """A source that ends early, between two messages, once `stop` is set (Ctrl-C); it keeps the
-    source's `fraction` (how far through its file it is) for replay's progress bar."""
+    source's `fraction` (how far through its file it is) for replay's progress bar, and its `damage`
+    notes (a file cut short or damaged) for the summary."""
 
     def __init__(self, source: Iterable[Any], stop: threading.Event) -> None:
         self._source, self._stop = source, stop
         if hasattr(source, "fraction"):
             self.fraction = source.fraction
+
+    @property
+    def damage(self) -> list:
+        """The wrapped source's damage notes so far (none for a source that has no file)."""
+        return getattr(self._source, "damage", [])
 
     def __iter__(self) -> Iterator[Any]:
         items = iter(self._source)

@@ -180,3 +180,17 @@ def test_the_readme_quick_run_example_raises_only_its_own_fault(tmp_path: Path) 
                           capture_output=True, text=True, timeout=TIMEOUT_S, check=True)
     found = json.loads(done.stdout)["faults_found"]
     assert [(f["fault"], f["t"] >= 40.0) for f in found] == [("roll", True)], found
+
+
+def test_the_layout_names_every_module_and_only_modules_that_exist() -> None:
+    block = re.search(r"## Layout\n\n```\n(.*?)```", README.read_text(), re.S).group(1)
+    folders: dict[str, set[str]] = {}
+    folder = ""
+    for line in block.splitlines():
+        if not line.startswith(" "):
+            folder = line.split()[0]
+        folders.setdefault(folder, set()).update(re.findall(r"\b([\w.]+\.(?:py|md|json|toml|service))\b", line))
+    for name in ("sim/", "models/", "daemon/", "bench/", "examples/", "docs/", "systemd/"):
+        files = {p.name for p in (ROOT / name).iterdir() if p.is_file() and p.name != "__init__.py"}
+        listed = folders[name]
+        assert listed == files, f"{name}: missing {sorted(files - listed)}, gone {sorted(listed - files)}"
