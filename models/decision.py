@@ -241,7 +241,7 @@ class Decider:
         ((4,): z, roll, pitch, yaw; None where there are none); return its events, in class order."""
         if step is not None and len(step) != _N - 1:
             raise ValueError(f"step measures must have {_N - 1} entries, got {len(step)}")
-        self._steps.append(None if step is None else [float(v) for v in step])
+        self._steps.append(None if step is None else step.tolist() if hasattr(step, "tolist") else list(step))
         p = None
         if proba is not None:
             p = proba.tolist() if hasattr(proba, "tolist") else list(proba)

@@ -13,6 +13,7 @@ HEARTBEAT is taken to be of the model's type.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -255,7 +256,7 @@ class Pipeline:
             state.no_inputs += 1
         if tick.y[0] != tick.y[0]:
             state.no_altitude += 1
-        imu = bool(np.all(np.isfinite(tick.accel)))
+        imu = math.isfinite(tick.accel[0] + tick.accel[1] + tick.accel[2])  # (np.isfinite costs 2 us a tick)
         state.no_imu += not imu
         if tick.reset or late or not state.type_applies:  # another vehicle type: never classified
             state.decider.reset()
