@@ -194,3 +194,14 @@ def test_the_layout_names_every_module_and_only_modules_that_exist() -> None:
         files = {p.name for p in (ROOT / name).iterdir() if p.is_file() and p.name != "__init__.py"}
         listed = folders[name]
         assert listed == files, f"{name}: missing {sorted(files - listed)}, gone {sorted(listed - files)}"
+
+
+def test_every_test_the_docs_name_exists() -> None:
+    """RELIABILITY.md and RESULTS.md name the tests that prove their rows: those tests must exist."""
+    sources = {p.name: p.read_text() for p in (ROOT / "tests").glob("*.py")}
+    for doc in ("README.md", "docs/RELIABILITY.md", "docs/RESULTS.md"):
+        text = (ROOT / doc).read_text()
+        for name in re.findall(r"`(?:tests/)?(test_\w+\.py)`", text) + re.findall(r"(test_\w+\.py)::", text):
+            assert name in sources, f"{doc} names {name}, which does not exist"
+        for name in re.findall(r"\b(test_\w+)\b(?!\.py)", text):
+            assert any(f"def {name}(" in src for src in sources.values()), f"{doc} names {name}, which does not exist"
