@@ -23,8 +23,8 @@ from quadfdi.models.dataset import Family, make_flight
 from quadfdi.models.decision import Decider
 from quadfdi.models.flight import Flight
 from quadfdi.models.identify import identify_sim_paper
-from quadfdi.models.pipeline import Pipeline
-from quadfdi.models.residuals import ResidualGenerator
+from quadfdi.models.pipeline import STEP_FEATURES, Pipeline
+from quadfdi.models.residuals import FEATURES, ResidualGenerator
 from quadfdi.models.tick import Tick
 from quadfdi.models.training import train
 from quadfdi.sim.run import simulate
@@ -65,8 +65,9 @@ def main() -> None:
     rows.append(("MLP (scale + predict_proba_one)", per_tick(args.repeat, len(feats), lambda: [
         bundle.mlp.predict_proba_one(x) for x in scaled])))
     probas = [bundle.mlp.predict_proba_one(x) for x in scaled]
+    steps = [f[[FEATURES.index(name) for name in STEP_FEATURES]] for f in feats]  # as the pipeline passes them
     rows.append(("decider", per_tick(args.repeat, len(probas), lambda: [
-        d.update(t.t, p) for d in [Decider(bundle.rule)] for t, p in zip(ticks, probas, strict=False)])))
+        d.update(t.t, p, s) for d in [Decider(bundle.rule)] for t, p, s in zip(ticks, probas, steps, strict=False)])))
     parser = mavlink.MAVLink(None)
     msgs = [m for p in flight_packets(log) for m in parser.parse_buffer(p.data) or ()]
     rows.append(("pipeline, all messages of a tick",
