@@ -22,10 +22,18 @@ from typing import Any
 
 import click
 
-from quadfdi.sim.errors import OutputError, QuadfdiError, check_folder_writable, check_writable, unwritable
+from quadfdi.sim.errors import (
+    OutputError,
+    QuadfdiError,
+    check_folder_writable,
+    check_not_an_input,
+    check_writable,
+    unwritable,
+)
 from quadfdi.sim.faults import MOTORS, SENSORS, FaultKind
 from quadfdi.sim.scenario import QUICK_REFERENCES, build_scenario
 from quadfdi.sim.stream import FlightSummary, fly
+from quadfdi.sim.tlog import truth_path
 
 from .alerts_display import alerts
 from .demo import run_demo
@@ -67,12 +75,34 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except QuadfdiError as exc:
             _fail(str(exc))
+        except click.exceptions.NoArgsIsHelpError:
+            raise  # `quadfdi config` alone: click prints the group's help, as for `quadfdi` alone
         except click.UsageError as exc:
             where = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
             _fail(exc.format_message() + where)
+        except Exception as exc:
+            if not _caused_by_ctrl_c(exc):
+                raise
+            self._interrupted(ctx, run)
         except KeyboardInterrupt:
-            click.echo(run.interrupted(ctx.invoked_subcommand or ctx.info_name or "quadfdi"), err=True)
-            sys.exit(130)
+            self._interrupted(ctx, run)
+
+    @staticmethod
+    def _interrupted(ctx: click.Context, run: _Run) -> None:
+        click.echo(run.interrupted(ctx.invoked_subcommand or ctx.info_name or "quadfdi"), err=True)
+        sys.exit(130)
+
+
+def _caused_by_ctrl_c(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is behind `exc`: compiled code (numba, torch) interrupted by Ctrl-C
+    reports it as another error (SystemError: '... returned a result with an exception set')."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def _fail(message: str) -> None:
@@ -206,6 +236,9 @@ def sim(scenario: Path | None, reference: str | None, duration: float | None, ra
     sc = build_scenario(scenario, reference=reference, duration=duration, rate=rate, seed=seed,
                         plant=plant, switching=switching, noise=noise_pairs, wind=wind_values,
                         faults=fault_dicts)
+    if tlog is not None:
+        check_not_an_input(tlog, scenario)
+        check_not_an_input(truth_path(tlog), scenario)
     stop = threading.Event()
     with _ctrl_c_stops(stop) as pressed:
         summary = fly(sc, sysid=sysid, tlog=tlog, udp=udp, speed=speed,
@@ -566,8 +599,10 @@ def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_
     bundle = Bundle.load(model_dir)
     source = open_source(flight)
     if events_path is not None:  # both outputs checked before either is created
+        check_not_an_input(events_path, flight)
         check_writable(events_path)
     if mcap_path is not None:
+        check_not_an_input(mcap_path, flight)
         check_mcap_target(mcap_path)
     run = _run()
     log = McapLog(mcap_path) if mcap_path is not None else None
@@ -584,15 +619,26 @@ def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_
                 log.close()
             raise OutputError(unwritable(events_path, exc)) from None
         run.wrote(events_path)
+    events_name = events_path if events_path is not None else "<stdout>"
+
+    def write_event(event: Any) -> None:  # a full disk or a closed pipe ends the replay with one line
+        try:
+            out.write(event.to_json() + "\n")
+            out.flush()
+        except OSError as exc:
+            raise OutputError(unwritable(events_name, exc)) from None
+
     stop = threading.Event()
     try:
         with _ctrl_c_stops(stop) as pressed:
-            summary = run_replay(bundle, _UntilStopped(source, stop),
-                                 on_event=lambda e: (out.write(e.to_json() + "\n"), out.flush()),
-                                 log=log, progress=sys.stderr if sys.stderr.isatty() else None)
-    finally:
+            summary = run_replay(bundle, _UntilStopped(source, stop), on_event=write_event, log=log,
+                                 progress=sys.stderr if sys.stderr.isatty() else None)
+    finally:  # the MCAP log is finished by the replay itself, whatever happened
         if out is not sys.stdout:
-            out.close()
+            try:
+                out.close()
+            except OSError as exc:
+                raise OutputError(unwritable(events_name, exc)) from None
     for line in summary.warnings():
         click.echo(f"replay: {line}", err=True)
     if as_json:

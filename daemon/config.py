@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from quadfdi.models.align import AltitudeSource, Frame, InputSource
+from quadfdi.sim.connection import port_problem
 from quadfdi.sim.errors import QuadfdiError
 
 from .udp import Endpoint, LinkError, alert_endpoint, is_udp
@@ -188,6 +189,8 @@ def validate(cfg: DaemonConfig) -> list[tuple[str, str]]:
     problems = []
     if is_udp(cfg.listen):
         problems += _link_problems("listen", cfg.listen, Endpoint.parse)
+    elif (problem := port_problem(cfg.listen)) is not None:  # tcp:, tcpin: (pymavlink's links) have ports too
+        problems.append(("listen", f"listen = {cfg.listen!r}: {problem}"))
     for url in cfg.alerts:
         problems += _link_problems("alerts", url, alert_endpoint)
     if cfg.mcap_max_mb is not None or cfg.mcap_max_h is not None:

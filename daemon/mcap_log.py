@@ -718,6 +718,10 @@ def _records(path: Path, position: Callable[[int], Any] | None,
                 body = data[pos + _RECORD_HEAD.size:end]
                 if lost is not None:
                     lost = _count_lost(lost, body)
+                elif opcode >= 0x80:  # quadfdi writes none: another writer's, or a chunk whose opcode byte is hit
+                    lost = Damage(name, DamageKind.DAMAGED, pos, end, f"a record of private opcode 0x{opcode:02x} "
+                                  "skipped (quadfdi writes none: another writer's, or a chunk with a damaged "
+                                  "opcode byte)", size=end - pos)
                 else:
                     try:
                         parsed = _parse(opcode, body)

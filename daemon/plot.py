@@ -30,7 +30,7 @@ from mcap.exceptions import McapError
 
 from quadfdi.models.classifier import CLASSES
 from quadfdi.models.decision import DecisionRule
-from quadfdi.sim.errors import QuadfdiError, unreadable
+from quadfdi.sim.errors import QuadfdiError, check_not_an_input, check_writable, unreadable
 from quadfdi.sim.plant import OUTPUTS
 
 from .damage import OnDamage
@@ -54,6 +54,8 @@ _ALERT_SYSID = re.compile(r"\bsysid (\d+)$")
 #: A later stretch of more than this many tick periods without residuals is shaded as one (a gap, then
 #: the warm-up again after the model state was reset).
 QUIET_TICKS = 3
+#: A first stretch without residuals this much (s) longer than the warm-up is not only the warm-up.
+WARM_UP_SLACK_S = 1.0
 #: An alert this close (s) to the start of its fault's active interval is the detection that started it.
 _SAME_T = 1e-3
 
@@ -158,19 +160,27 @@ class VehicleRun:
         spans = [(self.states[0][0], t[0])] if self.states and self.states[0][0] < t[0] - period else []
         return spans + [(a, b) for a, b in itertools.pairwise(t) if b - a > QUIET_TICKS * period]
 
-    def quiet_text(self, warm_up: bool, gaps: int) -> str:
-        """What the hatched stretches are: the warm-up, in the model's own numbers (the residual windows'
-        history at the rate the ticks come at), and `gaps` later gaps."""
+    def quiet_text(self, warm_up_s: float | None, gaps: int) -> str:
+        """What the hatched stretches are: the first `warm_up_s` s (None: no such stretch) the warm-up, in
+        the model's own numbers (the residual windows' history at the rate the ticks come at), or longer
+        than a warm-up, a start the model did not watch; and `gaps` later gaps."""
         from quadfdi.models.residuals import history_needed  # numba and scipy: only when a plot is drawn
 
         rate = self.rate_hz
         need = history_needed(rate)
         why = (f"no residuals and no classification until the residual windows hold {need} ticks of clean "
                f"history ({need / rate:.1f} s at {rate:g} Hz)")
-        parts = [f"Hatched at the start: the warm-up, {why}."] if warm_up else []
+        parts = []
+        if warm_up_s is not None and warm_up_s > need / rate + WARM_UP_SLACK_S:
+            parts.append(f"Hatched at the start: {warm_up_s:.1f} s without residuals, longer than a warm-up: the "
+                         f"model did not apply for a while (its alerts and /fdi/state say why), then the "
+                         f"warm-up, {why}.")
+        elif warm_up_s is not None:
+            parts.append(f"Hatched at the start: the warm-up, {why}.")
         if gaps:
-            parts.append(f"{'Later' if warm_up else 'Hatched'}: {gaps} gap{'s' * (gaps > 1)} in the residuals "
-                         f"(telemetry lost, then the warm-up again)." + ("" if warm_up else f" Warm-up: {why}."))
+            later = warm_up_s is not None
+            parts.append(f"{'Later' if later else 'Hatched'}: {gaps} gap{'s' * (gaps > 1)} in the residuals "
+                         f"(telemetry lost, then the warm-up again)." + ("" if later else f" Warm-up: {why}."))
         return textwrap.fill(" ".join(parts), 150)
 
 
@@ -314,7 +324,8 @@ def _draw_quiet(axes: Sequence[Any], run: VehicleRun) -> None:
         for ax in axes:
             ax.axvspan(start, end, facecolor=WARM_UP_COLOR, edgecolor="0.65", hatch="//", alpha=0.5, lw=0)
     warm_up = spans[0][1] == run.residuals[0][0]
-    axes[0].set_title(run.quiet_text(warm_up, gaps=len(spans) - warm_up), loc="left", fontsize=7.5, color="0.25")
+    axes[0].set_title(run.quiet_text(spans[0][1] - spans[0][0] if warm_up else None, gaps=len(spans) - warm_up),
+                      loc="left", fontsize=7.5, color="0.25")
     if warm_up:
         start, end = spans[0]
         axes[-1].text((start + end) / 2, 0.5, "warm-up", transform=axes[-1].get_xaxis_transform(), ha="center",
@@ -354,7 +365,8 @@ def _marker_handles() -> list[Any]:
              Line2D([], [], color=OK_COLOR, ls=_LINES[Mark.CLEARED][0], lw=_LINES[Mark.CLEARED][1],
                     label="sensor OK (cleared)")]
     return [*lines, Patch(facecolor=FAULT_COLOR, alpha=0.13, label="fault active\n(in its colour)"),
-            Patch(facecolor=WARM_UP_COLOR, edgecolor="0.65", hatch="//", alpha=0.5, label="no residuals\n(warm-up)")]
+            Patch(facecolor=WARM_UP_COLOR, edgecolor="0.65", hatch="//", alpha=0.5,
+                  label="no residuals\n(warm-up, gaps)")]
 
 
 def _save(fig: Figure, out: Path) -> None:
@@ -374,9 +386,9 @@ def plot_run(path: str | Path, out: str | Path, sysid: int | None = None, *,
     no `sysid`, the lowest, saying with `warn` which are present (and what damage was read past).
     PlotError (one line) for what cannot be done."""
     path, out = Path(path), Path(out)
-    if not out.parent.is_dir():
-        raise PlotError(f"--out {out}: {out.parent} is not an existing folder")
-    _figure_class()  # fail before reading a long log
+    check_not_an_input(out, path)
+    check_writable(out)  # before reading a long log, and in the words of every other command's outputs
+    _figure_class()
     runs = load_run(path, on_damage=lambda note: warn(f"plot: {note.message}"))
     run = choose_vehicle(runs, sysid, path)
     if sysid is None and len(runs) > 1:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from quadfdi.sim.connection import port_problem
 from quadfdi.sim.errors import QuadfdiError
 
 from .signing import Signer
@@ -66,9 +67,11 @@ class Endpoint:
         mode, _, rest = url.partition(":")
         host, _, port = rest.rpartition(":")
         mode = {"udp": "udpin"}.get(mode, mode)
-        lowest = 0 if mode == "udpin" else 1
-        if mode not in ("udpin", "udpout") or not host or not port.isdigit() or not lowest <= int(port) < 65536:
-            raise LinkError(f"{url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT (port 1-65535)")
+        if mode not in ("udpin", "udpout") or not host:
+            raise LinkError(f"{url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
+        problem = port_problem(url)  # the one rule for ports, as every other connection string has it
+        if problem is not None:
+            raise LinkError(f"{url!r}: {problem}")
         return cls(mode, host.strip("[]"), int(port))
 
     def __str__(self) -> str:

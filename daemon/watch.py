@@ -9,6 +9,7 @@ has come for NO_ATTITUDE_S. Each call returns the verdict when it changed; the M
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -43,6 +44,7 @@ class Watch:
         self._marks: dict[int, deque[tuple[float, Tally]]] = {}  # sysid -> (tick time, tally) once per JUDGE_S
         self._heard: dict[int, float] = {}  # sysid -> receive time of its autopilot's first HEARTBEAT
         self._ticked: dict[int, float] = {}  # sysid -> receive time of its latest tick
+        self._judged: dict[int, float] = {}  # sysid -> receive time of its latest judgement from a HEARTBEAT
 
     def not_monitoring(self) -> dict[int, Reason]:
         """The vehicles the model is known not to watch now, and why."""
@@ -55,11 +57,15 @@ class Watch:
 
     def heartbeat(self, state: VehicleState, t_recv: float) -> Verdict | None:
         """The vehicle's autopilot is on the link (received at `t_recv`, s): judged at once when of another
-        type, or when it has sent no ATTITUDE for NO_ATTITUDE_S (over no ticks, the reason is one of them)."""
+        type, or when it has sent no ATTITUDE for NO_ATTITUDE_S (over no ticks, the reason is one of them);
+        at most once per JUDGE_S, so that HEARTBEATs flipping the type cannot flood the ground station."""
         sysid = state.decider.sysid
         first = self._heard.setdefault(sysid, t_recv)
         if state.type_applies and t_recv - self._ticked.get(sysid, first) < NO_ATTITUDE_S:
             return None
+        if t_recv - self._judged.get(sysid, -math.inf) < JUDGE_S:
+            return None
+        self._judged[sysid] = t_recv
         return self._adopt(sysid, self.pipeline.applicability(state, since=state.tally()))
 
     def tick(self, state: VehicleState, t: float, t_recv: float) -> Verdict | None:

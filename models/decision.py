@@ -66,6 +66,7 @@ from __future__ import annotations
 import json
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -236,7 +237,8 @@ class Decider:
         self._quiet = [0] * _N  # a return step must come out of quiet seen on this stream
         self._armed = [False] * _N
 
-    def update(self, t: float, proba, step=None) -> list[Event]:
+    def update(self, t: float, proba: Sequence[float] | None,
+               step: Sequence[float] | None = None) -> list[Event]:
         """Feed one tick at flight time ``t`` (s), with the sensors' signed step measures ``step``
         ((4,): z, roll, pitch, yaw; None where there are none); return its events, in class order."""
         if step is not None and len(step) != _N - 1:
@@ -323,10 +325,11 @@ class Decider:
         fault_cleared event, with confidence = mean p(c) over the burst."""
         rule = self.rule
         self._age[c] += 1
-        if p is None:  # no usable evidence either way (stale inputs, a filled-in tick): quiet does not grow
+        if p is None:  # no usable evidence either way (stale inputs, a filled-in tick): quiet does not grow,
+            self._ret[c] = (self._ret[c] << 1) & self._det_full[c]  # but the burst's window moves on with the rows
             return None
         threshold = rule.z_p_detect if c == 1 else rule.p_detect
-        evidence = p is not None and p[c] >= threshold and p[c] >= max(p[i] for i in range(_N) if i != c)
+        evidence = p[c] >= threshold and p[c] >= max(p[i] for i in range(_N) if i != c)
         if not self._armed[c]:
             if evidence:
                 self._quiet[c] = 0

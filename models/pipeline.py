@@ -75,6 +75,7 @@ class Tally(NamedTuple):
     held: int
 
     def minus(self, earlier: Tally) -> Tally:
+        """What was counted between `earlier` and this tally."""
         return Tally(*(now - then for now, then in zip(self, earlier, strict=True)))
 
 
@@ -216,9 +217,11 @@ class Pipeline:
         return state
 
     def _heartbeat(self, msg: Any) -> None:
-        """A HEARTBEAT says what the vehicle is, when it comes from its autopilot: ground stations,
-        companion computers, cameras and our own daemon send MAV_AUTOPILOT_INVALID."""
-        if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+        """A HEARTBEAT says what the vehicle is when it comes from its autopilot: component
+        MAV_COMP_ID_AUTOPILOT1 and an autopilot other than MAV_AUTOPILOT_INVALID (ground stations,
+        companion computers and our own daemon send that; a gimbal or camera of the vehicle may send
+        another autopilot value, but from a component of its own)."""
+        if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1:
             return
         state = self._vehicle(msg.get_srcSystem())
         state.mav_type = msg.type

@@ -21,15 +21,23 @@ class ConnectionStringError(QuadfdiError, ValueError):
 
 def port_problem(url: str) -> str | None:
     """Why the port of a udp*: or tcp*: connection string is unusable (missing, not a number, out of
-    range), or None when it is fine or the string takes no port."""
+    range: `expected udpin:HOST:PORT, PORT 0-65535`), or None when it is fine or the string takes no
+    port. The one rule for ports, of our UDP link's strings and pymavlink's alike."""
     kind, sep, rest = url.partition(":")
     if not sep or kind not in LOWEST_PORT:
         return None
     port = rest.rpartition(":")[2]
     lowest = LOWEST_PORT[kind]
     if not port.isdigit() or not lowest <= int(port) <= 65535:
-        return f"cannot open {url!r}: expected {kind}:HOST:PORT, PORT {lowest}-65535"
+        return f"expected {kind}:HOST:PORT, PORT {lowest}-65535"
     return None
+
+
+def check_port(url: str, error: type[QuadfdiError] = ConnectionStringError) -> None:
+    """Refuse (`error`, one line: `cannot open 'URL': ...`) a connection string whose port is unusable."""
+    problem = port_problem(url)
+    if problem is not None:
+        raise error(f"cannot open {url!r}: {problem}")
 
 
 def open_mavlink(url: str, error: type[QuadfdiError] = ConnectionStringError, **options: Any) -> Any:
@@ -37,9 +45,7 @@ def open_mavlink(url: str, error: type[QuadfdiError] = ConnectionStringError, **
     for a string it cannot open, whatever pymavlink raises."""
     from pymavlink import mavutil
 
-    problem = port_problem(url)
-    if problem is not None:
-        raise error(problem)
+    check_port(url, error)
     try:
         return mavutil.mavlink_connection(url, **options)
     except ImportError:  # pymavlink takes any string it does not recognise for a serial port, which needs pyserial

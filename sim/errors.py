@@ -72,6 +72,21 @@ def check_writable(path: str | Path) -> None:
         raise OutputError(unwritable(path, problem))
 
 
+def check_not_an_input(output: str | Path, *inputs: str | Path | None) -> None:
+    """Refuse (OutputError) an output path that is one of the command's input files (the same file by
+    another name too): writing it would destroy what is being read."""
+    for given in inputs:
+        if given is not None and _same_file(Path(output), Path(given)):
+            raise OutputError(f"{output}: cannot write: it is the input file {given}")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist (yet): the same path, or not the same file
+        return a.resolve() == b.resolve()
+
+
 def check_folder_writable(folder: str | Path) -> None:
     """Refuse (OutputError) an output folder that could not be created (with its missing parents) or
     written into, leaving nothing behind: the folder itself or its nearest existing ancestor must be a

@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from .connection import open_mavlink, port_problem
+from .connection import check_port, open_mavlink
 from .errors import QuadfdiError, check_writable
 from .run import FlightLog, simulate
 from .scenario import Scenario
@@ -148,8 +148,8 @@ def fly(
     once); `stop` set before anything was written ends the run with nothing written. With
     `progress` (a terminal), a live stream shows its flight time once per second.
     """
-    if udp is not None and (problem := port_problem(udp)) is not None:
-        raise StreamError(problem)
+    if udp is not None:
+        check_port(udp, StreamError)
     if tlog is not None:
         check_writable(tlog)
     started = time.perf_counter()

@@ -27,13 +27,20 @@ class TlogWriter:
         self.packets = 0
 
     def write(self, unix_us: int, packet: bytes) -> None:
-        """Record one packet received (or sent) at unix_us microseconds since the epoch."""
-        self._file.write(_STAMP.pack(unix_us) + packet)
+        """Record one packet received (or sent) at unix_us microseconds since the epoch; a full disk
+        (or any other write error) is an OutputError naming the file."""
+        try:
+            self._file.write(_STAMP.pack(unix_us) + packet)
+        except OSError as exc:
+            raise OutputError(unwritable(self.path, exc)) from None
         self.packets += 1
 
     def close(self) -> None:
-        """Flush and close the file."""
-        self._file.close()
+        """Flush and close the file (a failed last flush, e.g. a full disk, is an OutputError)."""
+        try:
+            self._file.close()
+        except OSError as exc:
+            raise OutputError(unwritable(self.path, exc)) from None
 
     def __enter__(self) -> TlogWriter:
         return self

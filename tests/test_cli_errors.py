@@ -4,6 +4,7 @@ no traceback, and no file or folder left behind by the refused run."""
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -84,6 +85,8 @@ IN_PROCESS: list[tuple[str, list[str], str, list[str]]] = [
      "notes.txt is not a folder", []),
     ("sim-udp-port-range", ["sim", "--duration", "2", "--udp", "udpout:127.0.0.1:99999", "--tlog", "{tmp}/u.tlog"],
      "cannot open 'udpout:127.0.0.1:99999': expected udpout:HOST:PORT, PORT 1-65535", ["u.tlog", "u.truth.json"]),
+    ("sim-tlog-disk-full", ["sim", "--duration", "2", "--tlog", "/dev/full"],
+     "/dev/full: cannot write: No space left on device", []),
     ("sim-udp-port-zero", ["sim", "--duration", "2", "--udp", "udpout:127.0.0.1:0"], "PORT 1-65535", []),
     ("sim-tcp-port-range", ["sim", "--duration", "2", "--udp", "tcp:127.0.0.1:99999"], "PORT 1-65535", []),
     ("sim-udp-port-taken", ["sim", "--duration", "2", "--udp", "udpin:127.0.0.1:{taken}", "--tlog", "{tmp}/t.tlog"],
@@ -141,10 +144,10 @@ CHILD: list[tuple[str, list[str], str, list[str]]] = [
     ("daemon-listen-taken", ["daemon", "--listen", "udpin:127.0.0.1:{taken}", "--events", "{tmp}/d1.jsonl",
                              "--mcap", "{tmp}/d1.mcap"], "Address already in use", ["d1.jsonl", "d1.mcap"]),
     ("daemon-listen-range", ["daemon", "--listen", "udpin:127.0.0.1:99999", "--events", "{tmp}/d2.jsonl"],
-     "port 1-65535", ["d2.jsonl"]),
+     "expected udpin:HOST:PORT, PORT 0-65535", ["d2.jsonl"]),
     ("daemon-listen-tcp-range", ["daemon", "--listen", "tcp:127.0.0.1:99999"], "PORT 1-65535", []),
     ("daemon-alerts-range", ["daemon", "--listen", "udpin:127.0.0.1:0", "--alerts", "udpout:127.0.0.1:99999",
-                             "--events", "{tmp}/d3.jsonl"], "port 1-65535", ["d3.jsonl"]),
+                             "--events", "{tmp}/d3.jsonl"], "expected udpout:HOST:PORT, PORT 1-65535", ["d3.jsonl"]),
     ("daemon-mcap-missing-parent",
      ["daemon", "--listen", "udpin:127.0.0.1:0", "--mcap", "{tmp}/nowhere/dir/run.mcap", "--events", "{tmp}/d4.jsonl"],
      "no folder {tmp}/nowhere/dir", ["nowhere", "d4.jsonl"]),
@@ -239,3 +242,38 @@ def test_a_stream_refused_at_its_first_packet_leaves_no_tlog(tmp_path: Path, mon
     assert result.exit_code == 2
     assert result.stderr == "quadfdi: error: cannot send to 'udpout:10.255.255.1:14550': Network is unreachable\n"
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("args", [
+    ["sim", "{input}", "--tlog", "{input}"],
+    ["sim", "{input}", "--tlog", "{tmp}/same/../{name}"],
+    ["replay", "{input}", "--events", "{input}"],
+    ["replay", "{input}", "--mcap", "{input}"],
+    ["plot", "{input}", "--out", "{input}"],
+], ids=["sim-tlog", "sim-tlog-other-name", "replay-events", "replay-mcap", "plot-out"])
+def test_an_output_that_is_the_input_file_is_refused_and_the_input_kept(tmp_path: Path, args: list[str]) -> None:
+    """Writing the file being read would destroy it (a replay of x.mcap into --mcap x.mcap left 293 bytes)."""
+    (tmp_path / "same").mkdir()
+    if args[0] == "sim":
+        path = tmp_path / "flight.json"
+        path.write_text('{"duration_s": 2, "reference": {"kind": "hover"}}')
+    else:
+        path = tmp_path / "flight.tlog"
+        write_tlog(simulate(scenario(duration_s=5.0)), path)
+    before = path.read_bytes()
+    result = CliRunner().invoke(main, [a.format(input=path, tmp=tmp_path, name=path.name) for a in args],
+                                prog_name="quadfdi")
+    assert result.exit_code == 2 and result.stderr.startswith("quadfdi: error: "), result.output
+    assert "it is the input file" in result.stderr and path.read_bytes() == before
+
+
+def test_a_full_disk_under_the_events_ends_replay_with_one_line_and_a_finished_mcap(tmp_path: Path) -> None:
+    tlog = tmp_path / "fault.tlog"
+    write_tlog(simulate(scenario(duration_s=30.0, faults=[{"sensor": "roll", "kind": "abrupt", "onset_s": 15.0,
+                                                          "magnitude": 0.1}])), tlog)
+    result = CliRunner().invoke(main, ["replay", str(tlog), "--events", "/dev/full", "--mcap",
+                                       str(tmp_path / "r.mcap")], prog_name="quadfdi")
+    assert result.exit_code == 2 and result.stderr.splitlines()[-1] == \
+        "quadfdi: error: /dev/full: cannot write: No space left on device", result.output
+    logged = CliRunner().invoke(main, ["replay", str(tmp_path / "r.mcap"), "--json", "--events", str(tmp_path / "e")])
+    assert logged.exit_code == 0 and json.loads(logged.stdout)["damage"] == []  # finished, and holds what was read

@@ -117,8 +117,9 @@ LISTEN = 'listen = "udpin:127.0.0.1:0"\n'
 @pytest.mark.parametrize(("text", "problem"), [
     ('alerts = ["tcp:127.0.0.1:5760"]', "alerts = 'tcp:127.0.0.1:5760': alerts go out to a ground station"),
     ('alerts = ["udpin:0.0.0.0:14551"]', "alerts = 'udpin:0.0.0.0:14551': alerts go out to a ground station"),
-    ('alerts = ["udpout:127.0.0.1:99999"]', "alerts = 'udpout:127.0.0.1:99999': expected udpin:HOST:PORT"),
-    ('listen = "udpin:127.0.0.1:99999"', "listen = 'udpin:127.0.0.1:99999': expected udpin:HOST:PORT"),
+    ('alerts = ["udpout:127.0.0.1:99999"]', "alerts = 'udpout:127.0.0.1:99999': expected udpout:HOST:PORT, PORT 1-"),
+    ('listen = "udpin:127.0.0.1:99999"', "listen = 'udpin:127.0.0.1:99999': expected udpin:HOST:PORT, PORT 0-65535"),
+    ('listen = "tcp:127.0.0.1:99999"', "listen = 'tcp:127.0.0.1:99999': expected tcp:HOST:PORT, PORT 1-65535"),
     ('listen = "udpout:localhost"', "listen = 'udpout:localhost': expected udpin:HOST:PORT"),
     ("mcap_max_mb = 5", "give mcap as DIR/"),
     ('mcap_max_h = 1\nmcap = "run.mcap"', "give mcap as DIR/"),

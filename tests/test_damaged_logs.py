@@ -223,6 +223,26 @@ def test_a_chunk_failing_its_crc_is_skipped_and_reading_goes_on(mcap_file: tuple
     assert summary["damage"][0]["kind"] == "damaged" and summary["damage"][0]["messages_lost"] == 2 * len(lost)
 
 
+@pytest.mark.parametrize("flip", [0x80, 0xFF])
+def test_a_chunk_whose_opcode_byte_is_hit_is_reported_not_skipped_in_silence(flip: int,
+                                                                            mcap_file: tuple[bytes, list[Any]],
+                                                                            tmp_path: Path) -> None:
+    """Opcodes from 0x80 are private records, which readers skip; a chunk whose opcode (0x06) lost a bit
+    is one, so without a note its messages would vanish unsaid."""
+    data, chunks = mcap_file
+    bad = chunks[len(chunks) // 2]
+    damaged = bytearray(data)
+    damaged[bad.chunk_start_offset] ^= flip
+    path = tmp_path / "opcode.mcap"
+    path.write_bytes(bytes(damaged))
+    got, damage = _boot_ms(path)
+    lost = _in_chunk(bad)
+    assert got == [i for i in range(N_ATTITUDE) if i not in lost]
+    assert [(d.kind, d.offset, d.messages_lost) for d in damage] == [(DamageKind.DAMAGED, bad.chunk_start_offset,
+                                                                      2 * len(lost))]
+    assert f"private opcode 0x{0x06 ^ flip:02x}" in damage[0].reason
+
+
 @pytest.mark.parametrize("field", ["opcode", "length"])
 def test_broken_framing_reads_on_at_the_next_intact_chunk(field: str, mcap_file: tuple[bytes, list[Any]],
                                                           tmp_path: Path) -> None:

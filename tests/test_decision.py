@@ -302,6 +302,17 @@ def test_a_burst_that_is_no_step_back_does_not_clear(burst) -> None:
     assert [(i, e.event) for i, e in back] == [(4, EventKind.FAULT_CLEARED)] and d.active == frozenset()
 
 
+def test_a_tick_without_evidence_inside_the_return_burst_does_not_hide_the_step_back() -> None:
+    """A lost tick (None) in the burst still moves its window on, so the step is read on the right rows."""
+    d = Decider(DecisionRule())
+    feed(d, [fault(2, 0.99)] * 10, step=ROLL_UP)
+    feed(d, [NONE] * 40, t0=1.0)
+    back = feed(d, [fault(2, 0.97)] * 2, t0=5.0, step=ROLL_BACK) + feed(d, [None], t0=5.2)
+    back += feed(d, [fault(2, 0.97)] * 4, t0=5.3, step=ROLL_BACK)
+    assert [e.event for _, e in back] == [EventKind.FAULT_CLEARED] and d.active == frozenset()
+    assert back[0][1].confidence == pytest.approx(0.97)
+
+
 def test_a_detection_without_step_measures_clears_only_the_persistent_way() -> None:
     d = Decider(DecisionRule())
     feed(d, [fault(2, 0.99)] * 10)

@@ -225,3 +225,33 @@ def test_ctrl_c_in_the_demo_after_its_flight_still_ends_130(tmp_path: Path, monk
     result = CliRunner().invoke(cli.main, ["demo", "--tlog", str(tmp_path / "d.tlog")])
     assert result.exit_code == 130, result.output
     assert result.stderr == f"demo: interrupted at t = 60.0 s after 600 packets; wrote {tmp_path / 'd.tlog'}\n"
+
+
+def test_an_error_that_a_ctrl_c_caused_inside_compiled_code_is_a_ctrl_c(monkeypatch: pytest.MonkeyPatch,
+                                                                       tmp_path: Path) -> None:
+    """numba reports a Ctrl-C inside a kernel as SystemError('... returned a result with an exception
+    set'), caused by the KeyboardInterrupt: that is still Ctrl-C (130 and the line), not a traceback."""
+    from click.testing import CliRunner
+
+    from quadfdi.daemon.cli import main
+    from quadfdi.models import identify
+
+    def interrupted(**_kwargs: object) -> None:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise SystemError("CPUDispatcher(simulate_linear) returned a result with an exception set") from exc
+
+    monkeypatch.setattr(identify, "identify_sim_paper", interrupted)
+    result = CliRunner().invoke(main, ["identify", "--sim-paper", "--out", str(tmp_path / "hw")])
+    assert result.exit_code == 130 and result.stderr.splitlines()[-1].startswith("identify: interrupted")
+    assert "Traceback" not in result.output
+
+
+def test_a_group_without_its_subcommand_shows_its_help() -> None:
+    from click.testing import CliRunner
+
+    from quadfdi.daemon.cli import main
+
+    result = CliRunner().invoke(main, ["config"], prog_name="quadfdi")
+    assert "quadfdi: error" not in result.output and result.output.startswith("Usage: quadfdi config")

@@ -90,6 +90,23 @@ def test_a_vehicle_of_another_type_is_said_at_its_first_heartbeat(flight: Flight
     assert mon.pipeline.vehicles[1].events == []
 
 
+def test_heartbeats_flipping_the_vehicle_type_cannot_flood_the_ground_station(flight: FlightLog) -> None:
+    """Five HEARTBEATs a second, alternating SUBMARINE and HEXAROTOR (each a new reason): judged at most
+    once a second."""
+    types = (mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_TYPE_HEXAROTOR)
+
+    def edit(t: float, msg):
+        if msg.get_type() != "ATTITUDE" or round(t * 10) % 2:
+            return (msg,)
+        return msg, heartbeat(types[round(t * 10) // 2 % 2])
+
+    _, said = _live(messages(flight, _drop("HEARTBEAT")), repeat_s=1000.0)
+    assert said == []  # the premise: without HEARTBEATs nothing is said
+    _, said = _live(messages(flight, lambda t, msg: [out for m in _drop("HEARTBEAT")(t, msg) for out in edit(t, m)]),
+                    repeat_s=1000.0)
+    assert 2 <= len(said) <= 51, len(said)  # 50 s of flight: one judgement a second at most (250 flips)
+
+
 def test_replay_logs_the_notices_live_sends(flight: FlightLog, tmp_path: Path) -> None:
     received = messages(flight, _drop("ACTUATOR_CONTROL_TARGET", before_s=30.0))
     _live(received, repeat_s=1e6, log=McapLog(tmp_path / "live.mcap"))[0].close()

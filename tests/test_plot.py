@@ -230,7 +230,14 @@ def test_missing_sysid_names_those_present(tmp_path: Path) -> None:
 
 def test_missing_output_folder(tmp_path: Path) -> None:
     run = _write_run(tmp_path / "run.mcap", n=5)
-    _assert_error(_invoke(run, "--out", tmp_path / "nowhere" / "x.png"), "is not an existing folder")
+    _assert_error(_invoke(run, "--out", tmp_path / "nowhere" / "x.png"), "cannot write: no folder")
+
+
+def test_the_output_cannot_be_the_log_it_plots(tmp_path: Path) -> None:
+    run = _write_run(tmp_path / "run.mcap", n=5)
+    before = run.read_bytes()
+    _assert_error(_invoke(run, "--out", run), "it is the input file")
+    assert run.read_bytes() == before
 
 
 def test_unwritable_output(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -330,3 +337,21 @@ def test_the_warm_up_is_hatched_and_explained_with_the_model_numbers(rate: float
     assert f"until the residual windows hold {need} ticks of clean history ({need / rate:.1f} s at {rate:g} Hz)" in note
     assert "1 gap in the residuals" in note
     assert "warm-up" in [t.get_text() for t in fig.axes[-1].texts]
+
+
+def test_a_start_longer_than_the_warm_up_is_not_called_the_warm_up(tmp_path: Path) -> None:
+    """47 s without residuals at the start of a live run (the model did not apply, then the warm-up) once
+    read "the warm-up ... 7.2 s"."""
+    path = tmp_path / "late.mcap"
+    with McapLog(path) as log:
+        for k in range(400):
+            t = 0.1 * k
+            if k % 10 == 0:
+                log.state(START + t, t, 1, [], k + 1, "no control inputs (ACTUATOR_CONTROL_TARGET) at the tick rate")
+            if t >= 30.0:
+                log.residuals(START + t, t, 1, [0.01, 0.0, -0.01, 0.0])
+                log.classification(START + t, t, 1, [0.9, 0.02, 0.04, 0.02, 0.02])
+    run = load_run(path)[1]
+    note = " ".join(draw_run(run, "run").axes[0].get_title(loc="left").split())
+    assert note.startswith("Hatched at the start: 30.0 s without residuals, longer than a warm-up: the model did "
+                           "not apply for a while"), note

@@ -25,7 +25,7 @@ def _receive_all(link: UdpLink, n: int, timeout: float = 2.0) -> list:
 
 @pytest.mark.parametrize("url", ["tcp:1.2.3.4:5", "udpin:127.0.0.1", "udpout:127.0.0.1:0", "udpin:host:99999", "x"])
 def test_bad_connection_strings_are_one_line_errors(url: str) -> None:
-    with pytest.raises(LinkError, match="expected udpin:HOST:PORT"):
+    with pytest.raises(LinkError, match=r"^'.*': expected udp(in|out):HOST:PORT"):
         Endpoint.parse(url)
 
 

@@ -69,7 +69,9 @@ def test_heartbeats_that_are_not_the_autopilots_say_nothing_about_the_vehicle(fl
     others = (heartbeat(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, sysid=255, compid=190),
               heartbeat(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, compid=191),  # us
               heartbeat(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_INVALID, compid=194),
-              heartbeat(mavlink.MAV_TYPE_CAMERA, mavlink.MAV_AUTOPILOT_INVALID, compid=100))
+              heartbeat(mavlink.MAV_TYPE_CAMERA, mavlink.MAV_AUTOPILOT_INVALID, compid=100),
+              # a gimbal of the vehicle's own that names an autopilot, from its own component
+              heartbeat(mavlink.MAV_TYPE_GIMBAL, mavlink.MAV_AUTOPILOT_GENERIC, compid=154))
     summary = replay(Bundle.load(), MemorySource(messages(
         flight, lambda t, msg: (msg, *others) if msg.get_type() == "HEARTBEAT" else (msg,))))
     assert [(s, f) for s, f, _ in summary.faults_found()] == [(1, "roll")]
