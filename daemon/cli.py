@@ -586,11 +586,10 @@ def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_
       quadfdi replay flight.tlog
       quadfdi replay run.mcap --events events.jsonl --json
     """
-    import io
 
     from quadfdi.models.bundle import Bundle
 
-    from .mcap_log import McapLog, check_mcap_target, open_for_writing
+    from .mcap_log import McapLog, check_mcap_target, open_text_for_writing
     from .monitor import replay as run_replay
     from .sources import open_source
 
@@ -613,11 +612,11 @@ def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_
     out = sys.stdout
     if events_path is not None:
         try:
-            out = io.TextIOWrapper(open_for_writing(events_path), encoding="utf-8")
-        except OSError as exc:
+            out = open_text_for_writing(events_path)
+        except OutputError:
             if log is not None:
                 log.close()
-            raise OutputError(unwritable(events_path, exc)) from None
+            raise
         run.wrote(events_path)
     events_name = events_path if events_path is not None else "<stdout>"
 

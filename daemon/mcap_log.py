@@ -35,7 +35,7 @@ from dataclasses import dataclass, replace
 from datetime import datetime
 from enum import IntEnum
 from pathlib import Path
-from typing import Any, BinaryIO, Literal
+from typing import Any, BinaryIO, Literal, TextIO
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -250,6 +250,15 @@ def open_for_writing(path: str | Path, *, append: bool = False) -> BinaryIO:
     link planted where the daemon writes cannot redirect its output to another file."""
     flags = os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | (os.O_APPEND if append else os.O_TRUNC)
     return os.fdopen(os.open(path, flags, 0o644), "ab" if append else "wb")
+
+
+def open_text_for_writing(path: str | Path, *, append: bool = False) -> TextIO:
+    """`open_for_writing` as UTF-8 text (the events file of the daemon and of replay); OutputError (one
+    line) when it cannot be opened."""
+    try:
+        return io.TextIOWrapper(open_for_writing(path, append=append), encoding="utf-8")
+    except OSError as exc:
+        raise OutputError(unwritable(path, exc)) from None
 
 
 def check_mcap_target(path: str | Path) -> Path | None:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import io
 import os
 import sys
 import threading
@@ -26,9 +25,9 @@ from quadfdi.models.bundle import Bundle
 from quadfdi.models.decision import Event
 
 from .alerter import Alerter
-from .config import ConfigError, DaemonConfig
+from .config import DaemonConfig
 from .mavutil_link import MavutilLink
-from .mcap_log import McapLog, RotatingLog, open_for_writing
+from .mcap_log import McapLog, RotatingLog, open_text_for_writing
 from .monitor import Monitor
 from .sd_notify import Notifier
 from .signing import Signer, load_key
@@ -74,7 +73,7 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
             resources.callback(sender.close)
         events_out = out
         if cfg.events is not None:
-            events_out = resources.enter_context(_open_events(cfg.events))
+            events_out = resources.enter_context(open_text_for_writing(cfg.events, append=True))
 
         def send(data: bytes, sysid: int) -> None:
             if cfg.reply:
@@ -186,13 +185,6 @@ def _open_log(cfg: DaemonConfig, err: TextIO) -> McapLog | RotatingLog | None:
     if log.created is not None:
         _say(err, f"created folder {log.created}")
     return log
-
-
-def _open_events(path: Path) -> TextIO:
-    try:
-        return io.TextIOWrapper(open_for_writing(path, append=True), encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"--events {path}: cannot open: {exc.strerror or exc}") from None
 
 
 def status_line(monitor: Monitor, ticks_per_s: float, log: McapLog | RotatingLog | None) -> str:
