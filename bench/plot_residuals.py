@@ -20,8 +20,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from quadfdi.core.names import CLASSES  # noqa: E402
 from quadfdi.models.bundle import Bundle  # noqa: E402
-from quadfdi.models.classifier import CLASSES  # noqa: E402
 from quadfdi.models.dataset import Family, make_flight  # noqa: E402
 from quadfdi.models.decision import Decider, EventKind  # noqa: E402
 from quadfdi.models.flight import Flight  # noqa: E402

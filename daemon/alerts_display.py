@@ -20,8 +20,8 @@ from typing import Any, TextIO
 
 import click
 
-from quadfdi.sim.connection import open_mavlink
-from quadfdi.sim.errors import QuadfdiError
+from quadfdi.core.connection import open_mavlink
+from quadfdi.core.errors import QuadfdiError
 
 from .alerter import Severity
 

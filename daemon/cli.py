@@ -22,7 +22,7 @@ from typing import Any
 
 import click
 
-from quadfdi.sim.errors import (
+from quadfdi.core.errors import (
     OutputError,
     QuadfdiError,
     check_folder_writable,
@@ -30,7 +30,8 @@ from quadfdi.sim.errors import (
     check_writable,
     unwritable,
 )
-from quadfdi.sim.faults import MOTORS, SENSORS, FaultKind
+from quadfdi.core.names import SENSORS
+from quadfdi.sim.faults import MOTORS, FaultKind
 from quadfdi.sim.scenario import QUICK_REFERENCES, build_scenario
 from quadfdi.sim.stream import FlightSummary, fly
 from quadfdi.sim.tlog import truth_path

@@ -23,9 +23,9 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
+from quadfdi.core.connection import port_problem
+from quadfdi.core.errors import QuadfdiError
 from quadfdi.models.align import AltitudeSource, Frame, InputSource
-from quadfdi.sim.connection import port_problem
-from quadfdi.sim.errors import QuadfdiError
 
 from .udp import Endpoint, LinkError, alert_endpoint, is_udp
 

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
+from quadfdi.core.errors import QuadfdiError, check_writable
 from quadfdi.models.decision import Event
-from quadfdi.sim.errors import QuadfdiError, check_writable
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
 from quadfdi.sim.stream import StreamResult, stream_live

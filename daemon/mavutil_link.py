@@ -12,7 +12,7 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
-from quadfdi.sim.connection import open_mavlink
+from quadfdi.core.connection import open_mavlink
 
 from .signing import Signer
 from .sources import Message

@@ -47,9 +47,8 @@ from mcap.stream_reader import CRCValidationError, breakup_chunk
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
-from quadfdi.models.classifier import CLASSES
-from quadfdi.sim.errors import OutputError, cannot_create_in, check_writable, unwritable
-from quadfdi.sim.plant import OUTPUTS
+from quadfdi.core.errors import OutputError, cannot_create_in, check_writable, unwritable
+from quadfdi.core.names import CLASSES, OUTPUTS
 
 from .damage import Damage, DamageKind, OnDamage
 

@@ -28,10 +28,9 @@ from typing import TYPE_CHECKING, Any
 import click
 from mcap.exceptions import McapError
 
-from quadfdi.models.classifier import CLASSES
+from quadfdi.core.errors import QuadfdiError, check_not_an_input, check_writable, unreadable
+from quadfdi.core.names import CLASSES, OUTPUTS
 from quadfdi.models.decision import DecisionRule
-from quadfdi.sim.errors import QuadfdiError, check_not_an_input, check_writable, unreadable
-from quadfdi.sim.plant import OUTPUTS
 
 from .damage import OnDamage
 from .mcap_log import ALERTS_TOPIC, CLASSIFICATION_TOPIC, RESIDUALS_TOPIC, STATE_TOPIC, read_mcap

@@ -12,7 +12,7 @@ import hashlib
 import time
 from pathlib import Path
 
-from quadfdi.sim.errors import QuadfdiError
+from quadfdi.core.errors import QuadfdiError
 
 KEY_BYTES = 32
 #: MAVLink signing epoch: 2015-01-01T00:00:00Z.

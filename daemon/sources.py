@@ -31,10 +31,10 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from quadfdi.core.errors import unreadable
 from quadfdi.models.align import Aligner, AltitudeSource, InputSource
 from quadfdi.models.errors import DataError
 from quadfdi.models.flight import Flight
-from quadfdi.sim.errors import unreadable
 from quadfdi.sim.scenario import Scenario, load_scenario
 
 from .damage import Damage, DamageKind, OnDamage

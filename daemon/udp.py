@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from quadfdi.sim.connection import port_problem
-from quadfdi.sim.errors import QuadfdiError
+from quadfdi.core.connection import port_problem
+from quadfdi.core.errors import QuadfdiError
 
 from .signing import Signer
 from .sources import Message, decode_packet, packet_length

@@ -12,6 +12,7 @@ missing file or another format version is refused with one line naming the probl
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 from dataclasses import asdict, dataclass, field
@@ -121,11 +122,23 @@ class Bundle:
 
 
 def feature_code() -> str:
-    """SHA-256 (first 16 hex digits) of the sources that compute the classifier's inputs."""
+    """SHA-256 (first 16 hex digits) of the code that computes the classifier's inputs: the syntax trees
+    of its sources without their imports, so that moving a name to another module, a comment or the
+    layout of a line does not orphan every trained model, while any change to what runs does."""
     digest = hashlib.sha256()
     for name in FEATURE_SOURCES:
-        digest.update((Path(__file__).parent / name).read_bytes())
+        digest.update(code_digest((Path(__file__).parent / name).read_text()).encode())
     return digest.hexdigest()[:16]
+
+
+def code_digest(source: str) -> str:
+    """The syntax tree of a module's source with every import statement removed, as text."""
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if isinstance(body, list):
+            node.body = [n for n in body if not isinstance(n, ast.Import | ast.ImportFrom)] or [ast.Pass()]
+    return ast.dump(tree)
 
 
 def _sha256(path: Path) -> str:

@@ -39,9 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
+from quadfdi.core.names import CLASSES
 from quadfdi.models.errors import DataError, ModelFileError
 
-CLASSES: tuple[str, ...] = ("none", "z", "roll", "pitch", "yaw")
 N_CLASSES = len(CLASSES)
 FORMAT = "quadfdi-mlp/1"
 _MAX_WIDTH = 100_000  # sanity bound on a layer width read from a file

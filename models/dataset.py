@@ -16,10 +16,10 @@ from enum import StrEnum
 
 import numpy as np
 
-from quadfdi.sim.faults import SENSORS, FaultKind
+from quadfdi.core.names import CLASSES, SENSORS
+from quadfdi.sim.faults import FaultKind
 from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
 
-from .classifier import CLASSES
 from .flight import Flight
 
 TRAIN_SEED = 1_000_000

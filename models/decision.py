@@ -70,8 +70,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 
-from quadfdi.models.classifier import CLASSES
-from quadfdi.sim.errors import QuadfdiError
+from quadfdi.core.errors import QuadfdiError
+from quadfdi.core.names import CLASSES
 
 FAULTS: tuple[str, ...] = CLASSES[1:]
 _N = len(CLASSES)

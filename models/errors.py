@@ -1,7 +1,7 @@
 """Errors of the model stage: data that cannot identify or train a model, and model files that
 cannot be trusted. Both are QuadfdiError, so the CLI prints one line and exits 2."""
 
-from quadfdi.sim.errors import QuadfdiError
+from quadfdi.core.errors import QuadfdiError
 
 
 class DataError(QuadfdiError, ValueError):

@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from quadfdi.sim.faults import SENSORS, FaultKind
+from quadfdi.core.names import SENSORS
+from quadfdi.sim.faults import FaultKind
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import load_scenario
 from quadfdi.sim.telemetry import flight_packets

@@ -26,8 +26,8 @@ import numpy as np
 from scipy.optimize import least_squares
 from threadpoolctl import threadpool_limits
 
-from quadfdi.sim.jit import kernel
-from quadfdi.sim.plant import OUTPUTS
+from quadfdi.core.jit import kernel
+from quadfdi.core.names import OUTPUTS
 
 from .errors import DataError, ModelFileError
 from .flight import Flight

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from quadfdi.sim.plant import OUTPUTS
+from quadfdi.core.names import OUTPUTS
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
 

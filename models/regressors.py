@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from quadfdi.sim.jit import kernel
+from quadfdi.core.jit import kernel
 
 from .flight import Flight
 

@@ -37,8 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quadfdi.sim.jit import kernel
-from quadfdi.sim.plant import OUTPUTS
+from quadfdi.core.jit import kernel
+from quadfdi.core.names import OUTPUTS
 
 from .flight import Flight
 from .hammerstein_wiener import HammersteinWiener

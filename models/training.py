@@ -21,11 +21,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from quadfdi.core.names import CLASSES
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
 
 from .bundle import Bundle
-from .classifier import CLASSES, MLP
+from .classifier import MLP
 from .dataset import FlightSpec, labels, training_suite
 from .flight import Flight
 from .hammerstein_wiener import HammersteinWiener, fit_percent

@@ -25,7 +25,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from .jit import kernel
+from quadfdi.core.jit import kernel
 
 
 class Switching(StrEnum):

@@ -14,11 +14,11 @@ from enum import StrEnum
 
 import numpy as np
 
-from .jit import kernel
-from .noise import STREAM_FAULT0, normal
-from .plant import OUTPUTS
+from quadfdi.core.jit import kernel
+from quadfdi.core.names import SENSORS
 
-SENSORS = OUTPUTS
+from .noise import STREAM_FAULT0, normal
+
 MOTORS = ("motor1", "motor2", "motor3", "motor4")
 
 

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from .jit import kernel
+from quadfdi.core.jit import kernel
 
 # Stream numbers; noise faults use STREAM_FAULT0 + their index in the scenario.
 (STREAM_SENSORS, STREAM_GYRO, STREAM_ACCEL, STREAM_ACCEL_REPORT, STREAM_WIND, STREAM_GYRO_REPORT,

@@ -35,16 +35,12 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .jit import kernel
+from quadfdi.core.jit import kernel
 
 # State vector layout: NED x, y; altitude Z (up); roll, pitch, yaw; then their time derivatives.
 X, Y, Z, PHI, THETA, PSI, VX, VY, VZ, P, Q, R = range(12)
 N_STATE = 12
 
-#: The four measured outputs, in the order used everywhere (CLI, JSON, arrays).
-OUTPUTS = ("z", "roll", "pitch", "yaw")
-#: The four control inputs, in the same order as the outputs they mainly drive (SI: N, N m, N m, N m).
-INPUTS = ("u_z", "u_phi", "u_theta", "u_psi")
 
 
 @dataclass(frozen=True)

@@ -15,9 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from quadfdi.core.jit import kernel
+from quadfdi.core.names import OUTPUTS
+
 from .controller import ControllerParams, sliding_mode
 from .faults import apply_sensor_faults, fault_table, motor_loss
-from .jit import kernel
 from .noise import (
     STREAM_ACCEL,
     STREAM_ACCEL_REPORT,
@@ -32,7 +34,6 @@ from .noise import (
 )
 from .plant import (
     N_STATE,
-    OUTPUTS,
     PAR_G,
     PAR_IX,
     PAR_IY,

@@ -13,9 +13,11 @@ from enum import Enum, StrEnum
 from pathlib import Path
 from typing import Any
 
+from quadfdi.core.names import SENSORS
+
 from .controller import Switching
 from .errors import ScenarioError
-from .faults import MOTORS, SENSORS, Fault, FaultKind
+from .faults import MOTORS, Fault, FaultKind
 from .references import Reference, ReferenceKind, Vec4
 
 

@@ -15,8 +15,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from .connection import check_port, open_mavlink
-from .errors import QuadfdiError, check_writable
+from quadfdi.core.connection import check_port, open_mavlink
+from quadfdi.core.errors import QuadfdiError, check_writable
+
 from .run import FlightLog, simulate
 from .scenario import Scenario
 from .telemetry import flight_packets

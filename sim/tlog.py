@@ -8,7 +8,8 @@ import struct
 from pathlib import Path
 from types import TracebackType
 
-from .errors import OutputError, unwritable
+from quadfdi.core.errors import OutputError, unwritable
+
 from .run import FlightLog
 
 _STAMP = struct.Struct(">Q")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import scenario
-from quadfdi.models.bundle import Bundle
+from quadfdi.models.bundle import Bundle, code_digest
 from quadfdi.models.classifier import MLP
 from quadfdi.models.errors import ModelFileError
 from quadfdi.models.flight import Flight
@@ -88,3 +88,9 @@ def test_a_model_trained_with_other_feature_code_is_refused(saved: Path):
     (saved / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(ModelFileError, match="other feature code"):
         Bundle.load(saved)
+
+
+def test_the_feature_code_ignores_imports_and_comments_but_not_code() -> None:
+    base = code_digest("import math\n\ndef f(x):\n    return x + 1\n")
+    assert code_digest("from os import path  # moved\n\ndef f(x):\n    import numpy\n    return x + 1\n") == base
+    assert code_digest("def f(x):\n    return x + 2\n") != base

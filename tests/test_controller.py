@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from conftest import scenario
-from quadfdi.sim.plant import OUTPUTS, QuadParams
+from quadfdi.core.names import OUTPUTS
+from quadfdi.sim.plant import QuadParams
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import Scenario
 

@@ -8,9 +8,9 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
-from quadfdi.models.classifier import CLASSES
+from quadfdi.core.errors import QuadfdiError
+from quadfdi.core.names import CLASSES
 from quadfdi.models.decision import ClearOn, Decider, DecisionRule, Event, EventKind, RuleError
-from quadfdi.sim.errors import QuadfdiError
 
 DT = 0.1
 NONE = np.array([0.96, 0.01, 0.01, 0.01, 0.01])

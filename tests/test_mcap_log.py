@@ -22,6 +22,7 @@ from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from quadfdi.core.errors import OutputError
 from quadfdi.daemon.mcap_log import (
     ALERTS_TOPIC,
     CLASSIFICATION_TOPIC,
@@ -38,7 +39,6 @@ from quadfdi.daemon.mcap_log import (
 )
 from quadfdi.daemon.sources import McapSource, open_source
 from quadfdi.models.errors import DataError
-from quadfdi.sim.errors import OutputError
 
 START = 1_765_000_000.0
 NAN = float("nan")

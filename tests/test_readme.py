@@ -190,7 +190,7 @@ def test_the_layout_names_every_module_and_only_modules_that_exist() -> None:
         if not line.startswith(" "):
             folder = line.split()[0]
         folders.setdefault(folder, set()).update(re.findall(r"\b([\w.]+\.(?:py|md|json|toml|service))\b", line))
-    for name in ("sim/", "models/", "daemon/", "bench/", "examples/", "docs/", "systemd/"):
+    for name in ("core/", "sim/", "models/", "daemon/", "bench/", "examples/", "docs/", "systemd/"):
         files = {p.name for p in (ROOT / name).iterdir() if p.is_file() and p.name != "__init__.py"}
         listed = folders[name]
         assert listed == files, f"{name}: missing {sorted(files - listed)}, gone {sorted(listed - files)}"

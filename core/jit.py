@@ -2,7 +2,7 @@
 
 numba keys a cached function on its own source file only, so a kernel that calls a kernel from
 another module would keep running the callee's old code after an edit. All kernels share one cache
-folder named by a hash of every source file of the simulator and the model stage, so any edit
+folder named by a hash of every source file of the core, the simulator and the model stage, so any edit
 starts afresh.
 Compiling everything takes a few seconds; cached, a new process starts in well under a second.
 """
@@ -23,7 +23,7 @@ def _cache_dir() -> str | None:
     """A writable folder for this exact version of the sources, or None to compile in memory."""
     digest = hashlib.sha256()
     package = Path(__file__).resolve().parent.parent
-    for path in sorted([*package.glob("sim/*.py"), *package.glob("models/*.py")]):
+    for path in sorted([*package.glob("core/*.py"), *package.glob("sim/*.py"), *package.glob("models/*.py")]):
         digest.update(f"{path.parent.name}/{path.name}".encode())
         digest.update(path.read_bytes())
     tag = f"numba-{numba.__version__}-{digest.hexdigest()[:16]}"
