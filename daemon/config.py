@@ -25,7 +25,7 @@ from typing import Any
 
 from quadfdi.core.connection import port_problem
 from quadfdi.core.errors import QuadfdiError
-from quadfdi.models.align import AltitudeSource, Frame, InputSource
+from quadfdi.core.profile import AltitudeSource, Frame, InputSource
 
 from .udp import Endpoint, LinkError, alert_endpoint, is_udp
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
+from quadfdi.core.profile import VehicleProfile
 from quadfdi.models.align import Aligner
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.decision import Event
@@ -88,8 +89,8 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
 
         log = _open_log(cfg, err)
         stats.mcap = None if log is None else str(log.path)
-        aligner = Aligner(altitude=cfg.altitude, inputs=cfg.inputs, frame=cfg.frame, gap_s=cfg.gap_s,
-                          stale_s=cfg.stale_s)
+        aligner = Aligner(VehicleProfile().with_changes(altitude=cfg.altitude, inputs=cfg.inputs, frame=cfg.frame,
+                                                         gap_s=cfg.gap_s, stale_s=cfg.stale_s))
         alerter = Alerter(send, repeat_s=cfg.repeat_s, residual_hz=cfg.residual_hz, signer=signer)
 
         def on_monitoring(sysid: int, reason: str | None) -> None:

@@ -32,7 +32,8 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quadfdi.core.errors import unreadable
-from quadfdi.models.align import Aligner, AltitudeSource, InputSource
+from quadfdi.core.profile import AltitudeSource, InputSource, VehicleProfile
+from quadfdi.models.align import Aligner
 from quadfdi.models.errors import DataError
 from quadfdi.models.flight import Flight
 from quadfdi.sim.scenario import Scenario, load_scenario
@@ -379,7 +380,8 @@ def controlled_flights(path: str | Path, on_damage: OnDamage | None = None) -> d
         on_damage(note)
     if not source.messages:
         raise DataError(f"{path}: no MAVLink messages could be decoded")
-    aligners = {(inp, alt): Aligner(altitude=alt, inputs=inp) for inp in InputSource for alt in AltitudeSource}
+    aligners = {(inp, alt): Aligner(VehicleProfile(altitude=alt, inputs=inp)) for inp in InputSource
+                for alt in AltitudeSource}
     flights = {key: flights_from_source(source, aligner) for key, aligner in aligners.items()}
     vehicles = sorted({sysid for per in flights.values() for sysid in per})
     if not vehicles:

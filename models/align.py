@@ -17,12 +17,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from enum import StrEnum
 from typing import Any
 
 import numpy as np
 
-from quadfdi.sim.plant import QuadParams
+from quadfdi.core.profile import AltitudeSource, InputSource, VehicleProfile
 
 from .tick import Tick
 
@@ -39,18 +38,9 @@ _MAX_INPUT = 1.0e6  # N, N m
 # SERVO_OUTPUT_RAW values outside this range (0 = output disabled, 65535 = unused) are not motor commands.
 _PWM_MIN, _PWM_MAX = 800, 2200
 # IMU messages: (preference, scale of xacc/yacc/zacc to m/s^2). Once a better one has been seen from a vehicle,
-# worse ones are ignored (autopilots often send several, from different sensors). SCALED_IMU is in mG; RAW_IMU is
-# taken in the same units, an approximation: raw counts are sensor-specific, though many autopilots send mG.
+# worse ones are ignored (autopilots often send several, from different sensors). SCALED_IMU is in mG; RAW_IMU's
+# scale is the profile's raw_imu_scale (raw counts are sensor-specific; ArduPilot sends mG, the default).
 _IMU = {"RAW_IMU": (0, _G * 1e-3), "SCALED_IMU": (1, _G * 1e-3), "HIGHRES_IMU": (2, 1.0)}
-
-
-class AltitudeSource(StrEnum):
-    """Which message field gives the measured altitude z (m, positive up)."""
-
-    ALTITUDE = "altitude"  # ALTITUDE.altitude_relative
-    GLOBAL_POSITION_INT = "global_position_int"  # relative_alt, mm
-    LOCAL_POSITION_NED = "local_position_ned"  # -z (NED is positive down)
-    VFR_HUD = "vfr_hud"  # alt (AMSL on most autopilots: a constant offset from the others)
 
 
 _ALTITUDE_FIELDS = {
@@ -58,30 +48,11 @@ _ALTITUDE_FIELDS = {
     AltitudeSource.GLOBAL_POSITION_INT: ("GLOBAL_POSITION_INT", lambda m: m.relative_alt * 1e-3),
     AltitudeSource.LOCAL_POSITION_NED: ("LOCAL_POSITION_NED", lambda m: -m.z),
     AltitudeSource.VFR_HUD: ("VFR_HUD", lambda m: m.alt),
+    AltitudeSource.HIGHRES_IMU: ("HIGHRES_IMU", lambda m: m.pressure_alt),
+    AltitudeSource.SCALED_PRESSURE: ("SCALED_PRESSURE", lambda m: m.press_abs),  # hPa; see _pressure_altitude
 }
-
-
-class InputSource(StrEnum):
-    """Which message gives the control inputs (u_z, u_phi, u_theta, u_psi); a member's name is the message's."""
-
-    ACTUATOR_CONTROL_TARGET = "actuator_control_target"  # group 0, this project's SI convention
-    SERVO_OUTPUT_RAW = "servo_output_raw"  # motor PWM, inverted through the frame's mixer
-
-
-class Frame(StrEnum):
-    """The motor layout SERVO_OUTPUT_RAW's servo1..4 follow (for InputSource.SERVO_OUTPUT_RAW).
-
-    PLUS: this project's simulator (quadfdi.sim.plant): motor 1 front, 2 rear, 3 left, 4 right;
-          U_phi = l b (O3^2 - O4^2), U_theta = l b (O1^2 - O2^2), U_psi = d (O1^2 + O2^2 - O3^2 - O4^2).
-    X:    ArduPilot's QUAD/X: motor 1 front right and 2 rear left spin counter-clockwise, 3 front left
-          and 4 rear right clockwise; arms at 45 degrees, so the lever is l / sqrt(2):
-          U_phi = l/sqrt(2) b (O2^2 + O3^2 - O1^2 - O4^2) (left side up: roll right),
-          U_theta = l/sqrt(2) b (O1^2 + O3^2 - O2^2 - O4^2) (front up: pitch up),
-          U_psi = d (O1^2 + O2^2 - O3^2 - O4^2) (counter-clockwise rotors turn the body clockwise:
-          yaw right)."""
-
-    PLUS = "plus"
-    X = "x"
+#: servo1_raw .. servo16_raw, by 1-based channel.
+_SERVO_FIELDS = {n: f"servo{n}_raw" for n in range(1, 17)}
 
 
 @dataclass
@@ -147,7 +118,7 @@ class _Held:
 class _Vehicle:
     """Per-sysid state."""
 
-    __slots__ = ("alt", "u", "accel", "imu_rank", "last_ms", "last_t", "yaw", "reset", "stats")
+    __slots__ = ("alt", "u", "accel", "imu_rank", "last_ms", "last_t", "yaw", "reset", "stats", "p0")
 
     def __init__(self) -> None:
         self.alt = _Held()
@@ -159,6 +130,7 @@ class _Vehicle:
         self.yaw = math.nan  # last unwrapped yaw; NaN restarts the unwrapping
         self.reset = True
         self.stats = VehicleStats()
+        self.p0 = math.nan  # the ground reference of a pressure altitude: the first reading since boot
 
     def reboot(self) -> None:
         """Start the vehicle afresh, keeping only what arrived since the last tick (the new boot's first sample)."""
@@ -168,6 +140,7 @@ class _Vehicle:
         self.imu_rank = -1
         self.yaw = math.nan
         self.reset = True
+        self.p0 = math.nan
         s = self.stats
         s.reboots += 1
         s.input_first_t = s.input_last_t = math.nan
@@ -177,37 +150,33 @@ class _Vehicle:
 class Aligner:
     """Turns a stream of decoded MAVLink messages into Ticks; call `feed` for every message."""
 
-    def __init__(
-        self,
-        altitude: AltitudeSource = AltitudeSource.ALTITUDE,
-        inputs: InputSource = InputSource.ACTUATOR_CONTROL_TARGET,
-        params: QuadParams | None = None,
-        frame: Frame = Frame.PLUS,
-        stale_s: float = 1.0,
-        gap_s: float = 1.0,
-        reboot_s: float = 5.0,
-        boot_s: float = 1.0,
-    ) -> None:
-        """`params` is needed for InputSource.SERVO_OUTPUT_RAW (b, d, arm, omega_max); times are in s."""
-        if not all(x > 0.0 for x in (stale_s, gap_s, reboot_s, boot_s)):
+    def __init__(self, profile: VehicleProfile | None = None, reboot_s: float = 5.0, boot_s: float = 1.0) -> None:
+        """`profile` says which messages give the altitude and inputs, and how motor PWM becomes inputs;
+        `reboot_s` and `boot_s` (s) tell a reboot from an out-of-order ATTITUDE."""
+        profile = profile or VehicleProfile()
+        if not all(x > 0.0 for x in (profile.stale_s, profile.gap_s, reboot_s, boot_s)):
             raise ValueError("stale_s, gap_s, reboot_s and boot_s must be > 0")
-        self.stale_s, self.gap_s = stale_s, gap_s
+        self.profile = profile
+        self.stale_s, self.gap_s = profile.stale_s, profile.gap_s
         self._reboot_ms, self._boot_ms = reboot_s * 1000.0, boot_s * 1000.0
-        self._params = params or QuadParams()
-        self._frame = Frame(frame)
         self._vehicles: dict[int, _Vehicle] = {}
-        alt_type, alt_read = _ALTITUDE_FIELDS[AltitudeSource(altitude)]
+        alt_type, alt_read = _ALTITUDE_FIELDS[profile.altitude]
         #: The messages configured for the altitude and the control inputs (for saying what is missing).
-        self.altitude_message, self.inputs_message = alt_type, InputSource(inputs).name
-        self._handlers = {
-            "ATTITUDE": self._attitude,
-            alt_type: self._altitude_handler(alt_read),
-            **dict.fromkeys(_IMU, self._imu),
-        }
-        if InputSource(inputs) is InputSource.ACTUATOR_CONTROL_TARGET:
-            self._handlers["ACTUATOR_CONTROL_TARGET"] = self._actuator_control_target
+        self.altitude_message, self.inputs_message = alt_type, profile.inputs_message
+        if profile.altitude is AltitudeSource.SCALED_PRESSURE:
+            altitude = self._pressure_altitude
         else:
-            self._handlers["SERVO_OUTPUT_RAW"] = self._servo_output_raw
+            altitude = self._altitude_handler(alt_read)
+        handlers: dict[str, list[Callable[[_Vehicle, Any], Any]]] = {"ATTITUDE": [self._attitude]}
+        for name in _IMU:
+            handlers.setdefault(name, []).append(self._imu)
+        handlers.setdefault(alt_type, []).append(altitude)
+        if profile.inputs is InputSource.ACTUATOR_CONTROL_TARGET:
+            handlers.setdefault("ACTUATOR_CONTROL_TARGET", []).append(self._actuator_control_target)
+        else:
+            self._mixer = self._servo_mixer(profile)
+            handlers.setdefault("SERVO_OUTPUT_RAW", []).append(self._servo_output_raw)
+        self._handlers = {name: fns[0] if len(fns) == 1 else _both(*fns) for name, fns in handlers.items()}
 
     def feed(self, msg: Any) -> list[Tick]:
         """Take one decoded message; return the ticks it completes (none, or one on a valid ATTITUDE).
@@ -290,9 +259,10 @@ class Aligner:
 
         return handle
 
-    @staticmethod
-    def _imu(v: _Vehicle, m: Any) -> None:
+    def _imu(self, v: _Vehicle, m: Any) -> None:
         rank, scale = _IMU[m.get_type()]
+        if rank == 0:
+            scale = self.profile.raw_imu_scale
         if rank < v.imu_rank:
             return
         ax, ay, az = m.xacc * scale, m.yacc * scale, m.zacc * scale
@@ -309,24 +279,54 @@ class Aligner:
         c = m.controls
         self._input(v, (c[3], c[0], c[1], c[2]))
 
+    @staticmethod
+    def _servo_mixer(profile: VehicleProfile) -> Callable[[Any], tuple | None]:
+        """PWM -> inputs: each motor's thrust from the profile's thrust curve, U_z = sum of thrusts,
+        U_phi, U_theta = arm_m sum roll_i/pitch_i T_i, U_psi = yaw_m sum yaw_i T_i (see core.profile)."""
+        c = profile.thrust
+        per_us = 1.0 / ((c.pwm_max - c.pwm_min) * (c.spin_max - c.spin_min))
+        start = c.pwm_min + c.spin_min * (c.pwm_max - c.pwm_min)  # PWM at a = 0
+        lin, sq, max_n = 1.0 - c.expo, c.expo, c.max_n
+        fields = tuple(_SERVO_FIELDS[m.output] for m in profile.motors)
+        roll = tuple(profile.arm_m * m.roll for m in profile.motors)
+        pitch = tuple(profile.arm_m * m.pitch for m in profile.motors)
+        yaw = tuple(profile.yaw_m * m.yaw for m in profile.motors)
+
+        def mix(m: Any) -> tuple | None:
+            pwms = [getattr(m, name) for name in fields]
+            if not all(_PWM_MIN <= x <= _PWM_MAX for x in pwms):
+                return None
+            thrust = []
+            for x in pwms:
+                a = min(max((x - start) * per_us, 0.0), 1.0)
+                thrust.append(max_n * (lin * a + sq * a * a))
+            t1, t2, t3, t4 = thrust
+            return (t1 + t2 + t3 + t4, roll[0] * t1 + roll[1] * t2 + roll[2] * t3 + roll[3] * t4,
+                    pitch[0] * t1 + pitch[1] * t2 + pitch[2] * t3 + pitch[3] * t4,
+                    yaw[0] * t1 + yaw[1] * t2 + yaw[2] * t3 + yaw[3] * t4)
+
+        return mix
+
     def _servo_output_raw(self, v: _Vehicle, m: Any) -> None:
-        """Motor PWM -> inputs, inverting the frame's mixer (see Frame): Omega_i = (pwm_i - 1000) / 1000 *
-        Omega_max, F_i = b Omega_i^2, U_z = sum F_i, and the moments of the motor layout."""
+        """Motor PWM (port 0: channels 1-16) -> inputs through the profile's thrust curve and mixer."""
         if m.port != 0:
             return
-        pwms = (m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw)
-        if not all(_PWM_MIN <= x <= _PWM_MAX for x in pwms):
+        u = self._mixer(m)
+        if u is None:
             v.stats.invalid += 1
             return
-        per_us = self._params.omega_max * 1e-3  # rad/s per us above 1000 us
-        s1, s2, s3, s4 = ((per_us * min(max(x - 1000, 0), 1000)) ** 2 for x in pwms)  # Omega_i^2
-        b, d, arm = self._params.b, self._params.d, self._params.arm
-        if self._frame is Frame.PLUS:
-            roll, pitch = arm * b * (s3 - s4), arm * b * (s1 - s2)
-        else:
-            lever = arm * b / math.sqrt(2.0)
-            roll, pitch = lever * (s2 + s3 - s1 - s4), lever * (s1 + s3 - s2 - s4)
-        self._input(v, (b * (s1 + s2 + s3 + s4), roll, pitch, d * (s1 + s2 - s3 - s4)))
+        self._input(v, u)
+
+    def _pressure_altitude(self, v: _Vehicle, m: Any) -> None:
+        """SCALED_PRESSURE.press_abs (hPa) -> altitude above the vehicle's first reading since boot (the
+        international standard atmosphere's barometric formula)."""
+        p = m.press_abs
+        if not 1.0 <= p <= 1200.0:
+            v.stats.invalid += 1
+            return
+        if v.p0 != v.p0:
+            v.p0 = p
+        v.alt.set(44330.77 * (1.0 - (p / v.p0) ** 0.190263))
 
     @staticmethod
     def _input(v: _Vehicle, u: tuple) -> None:
@@ -341,3 +341,13 @@ class Aligner:
                 s.input_first_t = v.last_t
             s.input_last_t = v.last_t
             s.inputs_timed += 1
+
+
+def _both(*handlers: Callable[[_Vehicle, Any], Any]) -> Callable[[_Vehicle, Any], Any]:
+    """One handler running several on the same message (HIGHRES_IMU as IMU and barometer); none completes a tick."""
+
+    def handle(v: _Vehicle, m: Any) -> None:
+        for handler in handlers:
+            handler(v, m)
+
+    return handle

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import copy
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from conftest import scenario
-from quadfdi.models.align import Aligner, AltitudeSource, Frame, InputSource
+from quadfdi.core.profile import AltitudeSource, Frame, InputSource, ThrustCurve, VehicleProfile
+from quadfdi.models.align import Aligner
 from quadfdi.sim.plant import QuadParams
 from quadfdi.sim.run import FlightLog, simulate
 from quadfdi.sim.telemetry import flight_packets, wrap_angle
@@ -123,7 +125,7 @@ def test_servo_output_raw_inversion_within_pwm_quantisation(flight) -> None:
     mean of b Omega^2, which exceeds b (mean Omega)^2 by the within-interval variance of the switching controller."""
     log, msgs = flight
     p = QuadParams()
-    _, ticks = _run(msgs, Aligner(inputs=InputSource.SERVO_OUTPUT_RAW, params=p))
+    _, ticks = _run(msgs, Aligner(VehicleProfile(inputs=InputSource.SERVO_OUTPUT_RAW)))
     w = log.omega
     f, tau = p.b * w**2, p.d * w**2
     expected = np.column_stack([f.sum(1), p.arm * (f[:, 2] - f[:, 3]), p.arm * (f[:, 0] - f[:, 1]),
@@ -281,8 +283,15 @@ def test_altitude_sources(flight, source: AltitudeSource) -> None:
             int(log.t[k] * 1000), 0.0, 0.0, -z[k], 0.0, 0.0, 0.0))
     elif source is AltitudeSource.VFR_HUD:
         msgs = _with_before_attitude(msgs, lambda k: mavlink.MAVLink_vfr_hud_message(0.0, 0.0, 0, 50, z[k], 0.0))
-    _, ticks = _run(_without(msgs, *(s.name for s in AltitudeSource if s is not source)), Aligner(altitude=source))
+    elif source is AltitudeSource.SCALED_PRESSURE:  # the standard atmosphere from 200 m AMSL; z above the first
+        msgs = _with_before_attitude(msgs, lambda k: mavlink.MAVLink_scaled_pressure_message(
+            int(log.t[k] * 1000), 1013.25 * (1.0 - (200.0 + z[k]) / 44330.77) ** (1 / 0.190263), 0.0, 2000))
+        z = z - z[0]
+    others = [s.name for s in AltitudeSource if s is not source and s is not AltitudeSource.HIGHRES_IMU]
+    _, ticks = _run(_without(msgs, *others), Aligner(VehicleProfile(altitude=source)))
     tol = {"atol": 5e-4} if source is AltitudeSource.GLOBAL_POSITION_INT else F32  # relative_alt is in mm
+    if source is AltitudeSource.SCALED_PRESSURE:
+        tol = {"atol": 0.01}  # press_abs is a float32 of hPa: ~1 mm at 1000 hPa
     np.testing.assert_allclose(_col(ticks, "y")[:, 0], z, **tol)
 
 
@@ -331,7 +340,7 @@ def test_yaw_unwrapping_follows_the_shortest_turn() -> None:
 ])
 def test_servo_output_raw_of_an_ardupilot_quad_x(pwm: tuple, signs: tuple) -> None:
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    aligner = Aligner(inputs=InputSource.SERVO_OUTPUT_RAW, frame=Frame.X)
+    aligner = Aligner(VehicleProfile.of_frame(Frame.X, inputs=InputSource.SERVO_OUTPUT_RAW))
     parser = mavlink.MAVLink(None)
     for msg in (mavlink.MAVLink_servo_output_raw_message(100_000, 0, *pwm, 0, 0, 0, 0),
                 mavlink.MAVLink_attitude_message(100, 0, 0, 0, 0, 0, 0)):
@@ -342,3 +351,42 @@ def test_servo_output_raw_of_an_ardupilot_quad_x(pwm: tuple, signs: tuple) -> No
     omega = [(x - 1000) * 1e-3 * p.omega_max for x in pwm]
     assert tick.u[0] == pytest.approx(p.b * sum(o * o for o in omega))
     assert [int(np.sign(round(v, 9))) for v in tick.u[1:]] == list(signs)
+
+
+def _servo_tick(profile: VehicleProfile, pwm: tuple) -> object:
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    aligner, parser = Aligner(profile), mavlink.MAVLink(None)
+    for msg in (mavlink.MAVLink_servo_output_raw_message(100_000, 0, *pwm, 0, 0, 0, 0),
+                mavlink.MAVLink_attitude_message(100, 0, 0, 0, 0, 0, 0)):
+        (decoded,) = parser.parse_buffer(msg.pack(mav))
+        ticks = aligner.feed(decoded)
+    (tick,) = ticks
+    return tick
+
+
+@pytest.mark.parametrize(("pwm", "signs"), [
+    ((1500, 1600, 1500, 1500), (1, 0, 1)),  # motor 2 (left, counter-clockwise) faster: roll right, yaw right
+    ((1500, 1500, 1600, 1500), (0, 1, -1)),  # motor 3 (front, clockwise) faster: pitch up, yaw left
+    ((1600, 1600, 1500, 1500), (0, 0, 1)),  # counter-clockwise motors (1 right, 2 left) faster: yaw right
+])
+def test_servo_output_raw_of_an_ardupilot_quad_plus(pwm: tuple, signs: tuple) -> None:
+    tick = _servo_tick(VehicleProfile.of_frame(Frame.ARDUPILOT_PLUS, inputs=InputSource.SERVO_OUTPUT_RAW), pwm)
+    assert [int(np.sign(round(v, 9))) for v in tick.u[1:]] == list(signs)
+
+
+def test_servo_output_raw_through_ardupilots_thrust_curve() -> None:
+    """MOT_THST_EXPO 0.65, MOT_SPIN_MIN 0.15, MOT_SPIN_MAX 0.95: 1550 us is half the spin range, a = 0.5, so a
+    thrust of 0.35 * 0.5 + 0.65 * 0.25 of max_n; at or below spin_min none."""
+    curve = ThrustCurve(pwm_min=1000, pwm_max=2000, spin_min=0.15, spin_max=0.95, expo=0.65, max_n=1.0)
+    profile = VehicleProfile.of_frame(Frame.ARDUPILOT_PLUS, inputs=InputSource.SERVO_OUTPUT_RAW, thrust=curve,
+                                      arm_m=1.0, yaw_m=1.0)
+    assert _servo_tick(profile, (1550, 1550, 1550, 1550)).u == pytest.approx([4 * 0.3375, 0, 0, 0], abs=1e-12)
+    assert _servo_tick(profile, (1100, 1150, 1000, 1550)).u[0] == pytest.approx(0.3375)
+
+
+def test_servo_channels_follow_the_profiles_motor_outputs() -> None:
+    """A motor driven by another servo channel (ArduPilot's SERVOn_FUNCTION) is read from that channel."""
+    plus = VehicleProfile.of_frame(Frame.ARDUPILOT_PLUS, inputs=InputSource.SERVO_OUTPUT_RAW)
+    swapped = plus.with_changes(motors=tuple(replace(m, output=5 - m.output) for m in plus.motors))
+    a, b = _servo_tick(plus, (1500, 1600, 1550, 1450)).u, _servo_tick(swapped, (1450, 1550, 1600, 1500)).u
+    np.testing.assert_allclose(a, b)

@@ -8,7 +8,8 @@ import pytest
 from flights import messages
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from quadfdi.models.align import Aligner, AltitudeSource, InputSource
+from quadfdi.core.profile import AltitudeSource, InputSource, VehicleProfile
+from quadfdi.models.align import Aligner
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.pipeline import VEHICLE_TYPES, Pipeline, Reason, VehicleState, vehicle_type_name
 from quadfdi.sim.run import FlightLog, simulate
@@ -29,10 +30,10 @@ def _drop(kind: str):
 
 
 @pytest.mark.parametrize(("aligner", "dropped", "reason"), [
-    (Aligner(inputs=InputSource.SERVO_OUTPUT_RAW), "SERVO_OUTPUT_RAW",
+    (Aligner(VehicleProfile(inputs=InputSource.SERVO_OUTPUT_RAW)), "SERVO_OUTPUT_RAW",
      "no control inputs (SERVO_OUTPUT_RAW) at the tick rate"),
     (Aligner(), "ACTUATOR_CONTROL_TARGET", "no control inputs (ACTUATOR_CONTROL_TARGET) at the tick rate"),
-    (Aligner(altitude=AltitudeSource.GLOBAL_POSITION_INT), "GLOBAL_POSITION_INT",
+    (Aligner(VehicleProfile(altitude=AltitudeSource.GLOBAL_POSITION_INT)), "GLOBAL_POSITION_INT",
      "no altitude (GLOBAL_POSITION_INT) at the tick rate"),
     # without the specific force the altitude residuals are meaningless (this flight once raised a false z at 17 s)
     (Aligner(), "HIGHRES_IMU", "no IMU (HIGHRES_IMU, SCALED_IMU or RAW_IMU) at the tick rate"),

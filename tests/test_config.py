@@ -10,11 +10,11 @@ import pytest
 from click.testing import CliRunner
 
 from quadfdi.core.errors import QuadfdiError
+from quadfdi.core.profile import AltitudeSource
 from quadfdi.daemon.cli import main
 from quadfdi.daemon.config import OPTIONS, ConfigError, DaemonConfig, Origin, check_file, resolve
 from quadfdi.daemon.sd_notify import Notifier
 from quadfdi.daemon.service import run_daemon
-from quadfdi.models.align import AltitudeSource
 
 
 def test_every_option_is_a_config_field() -> None:
