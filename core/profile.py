@@ -21,6 +21,8 @@ from typing import Any
 from .errors import QuadfdiError, unreadable
 
 FORMAT = "quadfdi-profile/1"
+#: The profile fields an option (flag, QUADFDI_* variable, config key) may set on any command.
+PROFILE_OPTIONS = ("altitude", "inputs", "frame", "gap_s", "stale_s")
 
 
 class ProfileError(QuadfdiError, ValueError):

@@ -31,6 +31,7 @@ from quadfdi.core.errors import (
     unwritable,
 )
 from quadfdi.core.names import SENSORS
+from quadfdi.core.profile import PROFILE_OPTIONS
 from quadfdi.sim.faults import MOTORS, FaultKind
 from quadfdi.sim.scenario import QUICK_REFERENCES, build_scenario
 from quadfdi.sim.stream import FlightSummary, fly
@@ -470,24 +471,31 @@ _FLAG_KWARGS: dict[str, dict[str, Any]] = {
     "reply": {}, "mcap": {"metavar": "PATH"},
     "mcap_max_mb": {"type": float}, "mcap_max_h": {"type": float}, "model": {"metavar": "DIR"},
     "events": {"metavar": "FILE"}, "repeat_s": {"type": float}, "residual_hz": {"type": float},
-    "altitude": {"metavar": "SOURCE"}, "inputs": {"metavar": "SOURCE"}, "frame": {"metavar": "LAYOUT"},
+    "profile": {"metavar": "FILE"}, "altitude": {"metavar": "SOURCE"}, "inputs": {"metavar": "SOURCE"},
+    "frame": {"metavar": "LAYOUT"},
     "signing_key": {"metavar": "FILE"},
     "require_signed": {}, "state_dir": {"metavar": "DIR"}, "gap_s": {"type": float},
     "stale_s": {"type": float},
 }
 
 
-def _daemon_options(func):
-    """The daemon's options as flags; an absent flag falls through to env, config file and default."""
+def _config_options(names: tuple[str, ...] | None = None):
+    """Options of daemon.config (all, or `names`) as flags, with --config; an absent flag falls through
+    to env, config file and default."""
     from .config import OPTIONS
 
-    for option in reversed(OPTIONS):
-        name = "--" + option.name.replace("_", "-")
-        decls = [f"{name}/--no-{name[2:]}" if isinstance(option.default, bool) else name, option.name]
-        func = click.option(*decls, help=f"{option.help} [default: {_default_text(option.default)}]",
-                            default=None, **_FLAG_KWARGS[option.name])(func)
-    return click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
-                        help="TOML config file (default: /etc/quadfdi/quadfdi.toml when present).")(func)
+    def decorate(func):
+        for option in reversed(OPTIONS):
+            if names is not None and option.name not in names:
+                continue
+            name = "--" + option.name.replace("_", "-")
+            decls = [f"{name}/--no-{name[2:]}" if isinstance(option.default, bool) else name, option.name]
+            text = option.help if "default:" in option.help else \
+                f"{option.help} [default: {_default_text(option.default)}]"
+            func = click.option(*decls, help=text, default=None, **_FLAG_KWARGS[option.name])(func)
+        return click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
+                            help="TOML config file (default: /etc/quadfdi/quadfdi.toml when present).")(func)
+    return decorate
 
 
 def _default_text(value: Any) -> str:
@@ -495,7 +503,7 @@ def _default_text(value: Any) -> str:
 
 
 @main.command()
-@_daemon_options
+@_config_options()
 def daemon(config_path: Path | None, **flags: Any) -> None:
     """Monitor live MAVLink telemetry: detect and isolate sensor faults, alert ground stations with
     STATUSTEXT, log everything to MCAP, print events as JSON lines.
@@ -544,7 +552,7 @@ def config() -> None:
 
 
 @config.command("show")
-@_daemon_options
+@_config_options()
 def config_show(config_path: Path | None, **flags: Any) -> None:
     """Print the effective configuration and where each value came from (flag, env, file, default)."""
     from .config import resolve, show
@@ -576,28 +584,39 @@ def config_check(file: Path) -> None:
               help="Also write an MCAP log of the replay (a file, or a directory ending in /).")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the summary as JSON on stdout (the events then need --events).")
+@_config_options(("profile", *PROFILE_OPTIONS))
 def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_path: str | None,
-           as_json: bool) -> None:
+           as_json: bool, config_path: Path | None, **options: Any) -> None:
     """Run the detection pipeline on a recorded flight (.tlog, or .mcap with /mavlink/raw; a scenario
     .json is flown by the simulator in-process) as fast as the CPU goes; events go out as JSON lines,
     a summary goes to stderr.
+
+    The vehicle profile is taken as the daemon takes it (flag > QUADFDI_* > config file > --profile >
+    the model's); a daemon's own MCAP brings the settings it ran with, so its replay gives the live
+    run's events.
 
     \b
     Examples:
       quadfdi replay flight.tlog
       quadfdi replay run.mcap --events events.jsonl --json
+      quadfdi replay ardupilot.tlog --model mymodel/ --profile vehicle.toml
     """
+    from quadfdi.models.detector import metadata_of, recorded_settings
+    from quadfdi.models.detector import resolve as resolve_detector
 
-    from quadfdi.models.bundle import Bundle
-
+    from .config import resolve_detector_options
     from .mcap_log import McapLog, check_mcap_target, open_text_for_writing
     from .monitor import replay as run_replay
-    from .sources import open_source
+    from .sources import McapSource, open_source
 
     if as_json and events_path is None:
         raise click.UsageError("--json prints the summary on stdout: give --events FILE for the events")
-    bundle = Bundle.load(model_dir)
+    options = resolve_detector_options(options, config_path)
     source = open_source(flight)
+    recorded = recorded_settings(source.metadata()) if isinstance(source, McapSource) else None
+    detector = resolve_detector(model_dir, options.pop("profile"), options, recorded)
+    for line in detector.differences(recorded or {}):
+        click.echo(f"replay: {line}", err=True)
     if events_path is not None:  # both outputs checked before either is created
         check_not_an_input(events_path, flight)
         check_writable(events_path)
@@ -605,7 +624,7 @@ def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_
         check_not_an_input(mcap_path, flight)
         check_mcap_target(mcap_path)
     run = _run()
-    log = McapLog(mcap_path) if mcap_path is not None else None
+    log = McapLog(mcap_path, metadata=metadata_of(detector)) if mcap_path is not None else None
     if log is not None:
         run.wrote(log.path)
         if log.created is not None:
@@ -631,7 +650,8 @@ def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_
     stop = threading.Event()
     try:
         with _ctrl_c_stops(stop) as pressed:
-            summary = run_replay(bundle, _UntilStopped(source, stop), on_event=write_event, log=log,
+            summary = run_replay(detector.bundle, _UntilStopped(source, stop), on_event=write_event, log=log,
+                                 aligner=detector.aligner(),
                                  progress=sys.stderr if sys.stderr.isatty() else None)
     finally:  # the MCAP log is finished by the replay itself, whatever happened
         if out is not sys.stdout:

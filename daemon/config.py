@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -25,7 +25,7 @@ from typing import Any
 
 from quadfdi.core.connection import port_problem
 from quadfdi.core.errors import QuadfdiError
-from quadfdi.core.profile import AltitudeSource, Frame, InputSource
+from quadfdi.core.profile import PROFILE_OPTIONS, AltitudeSource, Frame, InputSource
 
 from .udp import Endpoint, LinkError, alert_endpoint, is_udp
 
@@ -131,18 +131,24 @@ OPTIONS: tuple[Option, ...] = (
     Option("events", None, _path, "Write events as JSON lines to this file instead of stdout."),
     Option("repeat_s", 30.0, _number(1.0, 86400.0), "Repeat an active fault's alert every this many s."),
     Option("residual_hz", 2.0, _number(0.0, 50.0), "NAMED_VALUE_FLOAT residual rate, Hz (0 = off)."),
-    Option("altitude", AltitudeSource.ALTITUDE, _choice(AltitudeSource), "Which message gives the altitude."),
-    Option("inputs", InputSource.ACTUATOR_CONTROL_TARGET, _choice(InputSource),
-           "Which message gives the control inputs (servo_output_raw: through the quad-X mixer inversion)."),
-    Option("frame", Frame.PLUS, _choice(Frame), "Motor layout of servo_output_raw inputs: plus (this project's "
-           "simulator) or x (ArduPilot QUAD/X motor order)."),
+    Option("profile", None, _path, "Vehicle profile file (TOML or JSON; `quadfdi profile LOG --out FILE` proposes "
+           "one). Default: the model directory's profile, else this project's simulator."),
+    Option("altitude", None, _optional(_choice(AltitudeSource)),
+           "Which message gives the altitude (default: the profile's)."),
+    Option("inputs", None, _optional(_choice(InputSource)),
+           "Which message gives the control inputs (servo_output_raw: motor PWM through the thrust curve and the "
+           "frame's mixer; default: the profile's)."),
+    Option("frame", None, _optional(_choice(Frame)), "Motor layout of servo_output_raw inputs: plus (this project's "
+           "simulator), ardupilot-plus, x or h (ArduPilot's QUAD frame types 0, 1, 3); default: the profile's."),
     Option("signing_key", None, _path, "MAVLink 2 signing key file (32 raw bytes, or a passphrase hashed with "
            "SHA-256 as MAVProxy does): everything sent is signed (incoming packets are filtered only with "
            "--require-signed)."),
     Option("require_signed", False, _flag, "Drop (count, never process) unsigned or badly signed packets."),
     Option("state_dir", None, _path, "Where the signing timestamp is kept (default: $STATE_DIRECTORY under systemd)."),
-    Option("gap_s", 1.0, _number(0.05, 3600.0), "A telemetry gap longer than this resets the model state."),
-    Option("stale_s", 1.0, _number(0.05, 3600.0), "Altitude, inputs or IMU older than this count as missing."),
+    Option("gap_s", None, _optional(_number(0.05, 3600.0)),
+           "A telemetry gap longer than this (s) resets the model state (default: the profile's, 1)."),
+    Option("stale_s", None, _optional(_number(0.05, 3600.0)),
+           "Altitude, inputs or IMU older than this (s) count as missing (default: the profile's, 1)."),
 )
 BY_NAME = {o.name: o for o in OPTIONS}
 
@@ -161,14 +167,19 @@ class DaemonConfig:
     events: Path | None
     repeat_s: float
     residual_hz: float
-    altitude: AltitudeSource
-    inputs: InputSource
-    frame: Frame
+    profile: Path | None
+    altitude: AltitudeSource | None
+    inputs: InputSource | None
+    frame: Frame | None
     signing_key: Path | None
     require_signed: bool
     state_dir: Path | None
-    gap_s: float
-    stale_s: float
+    gap_s: float | None
+    stale_s: float | None
+
+    def profile_options(self) -> dict[str, Any]:
+        """The vehicle-profile fields these options set (None: the profile's own)."""
+        return {name: getattr(self, name) for name in PROFILE_OPTIONS}
 
     @classmethod
     def defaults(cls, **changes: Any) -> DaemonConfig:
@@ -261,6 +272,25 @@ def resolve(flags: Mapping[str, Any], config: Path | None = None, env: Mapping[s
             ) -> tuple[DaemonConfig, dict[str, Origin]]:
     """The effective configuration and where each value came from. `flags` holds the options given
     on the command line (None or absent: not given)."""
+    path, values, origins = _layered(OPTIONS, flags, config, env)
+    cfg = DaemonConfig(**values)
+    problems = [f"{_where(origins[name], name, path)}: {text}" if origins[name] is not Origin.DEFAULT else text
+                for name, text in validate(cfg)]
+    if problems:
+        raise ConfigError(_one_line(problems))
+    return cfg, origins
+
+
+def resolve_detector_options(flags: Mapping[str, Any], config: Path | None = None,
+                             env: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The `profile` and PROFILE_OPTIONS values (None: not set) by the daemon's precedence, for the commands
+    that build a detector as the daemon does (replay): the same flags, variables and config file."""
+    return _layered([BY_NAME[name] for name in ("profile", *PROFILE_OPTIONS)], flags, config, env)[1]
+
+
+def _layered(options: Sequence[Option], flags: Mapping[str, Any], config: Path | None,
+             env: Mapping[str, str] | None) -> tuple[Path | None, dict[str, Any], dict[str, Origin]]:
+    """The config file read (if any) and each option's value and origin, by the precedence above."""
     env = os.environ if env is None else env
     path = config if config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.is_file() else None)
     table = {}
@@ -270,7 +300,7 @@ def resolve(flags: Mapping[str, Any], config: Path | None = None, env: Mapping[s
         if problems:
             raise ConfigError(_one_line(problems))
     values, origins = {}, {}
-    for option in OPTIONS:
+    for option in options:
         layers = ((Origin.FLAG, flags.get(option.name)), (Origin.ENV, env.get(ENV_PREFIX + option.name.upper())),
                   (Origin.FILE, table.get(option.name)))
         origin, raw = next(((o, v) for o, v in layers if v is not None and v != ()), (Origin.DEFAULT, option.default))
@@ -279,12 +309,7 @@ def resolve(flags: Mapping[str, Any], config: Path | None = None, env: Mapping[s
         except (ValueError, TypeError) as exc:
             raise ConfigError(f"{_where(origin, option.name, path)}: {option.name} = {raw!r}: {exc}") from None
         origins[option.name] = origin
-    cfg = DaemonConfig(**values)
-    problems = [f"{_where(origins[name], name, path)}: {text}" if origins[name] is not Origin.DEFAULT else text
-                for name, text in validate(cfg)]
-    if problems:
-        raise ConfigError(_one_line(problems))
-    return cfg, origins
+    return path, values, origins
 
 
 def _where(origin: Origin, name: str, path: Path | None) -> str:

@@ -41,7 +41,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, MessageIndex
+from mcap.records import Channel, Chunk, MessageIndex, Metadata
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import CRCValidationError, breakup_chunk
 from mcap.well_known import MessageEncoding, SchemaEncoding
@@ -333,11 +333,12 @@ class McapLog:
     refused at once (OutputError, one line) so that no run starts without the log it asked for; a
     folder that was created for it is in `created`. `on_error` is called once, with a one-line reason,
     when writing fails later (disk full, disk gone); the reason stays in `error`. `clock` (monotonic s)
-    times the chunk flushes."""
+    times the chunk flushes. `metadata` (name, string map) is written first: the settings of the run."""
 
     def __init__(self, path: str | Path, *, chunk_size: int = DEFAULT_CHUNK_SIZE, flush_s: float = 1.0,
                  compression: Compression = "zstd", on_error: Callable[[str], Any] | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 metadata: tuple[str, dict[str, str]] | None = None) -> None:
         if chunk_size <= 0 or not flush_s > 0 or compression not in _COMPRESSION:
             raise ValueError(f"need chunk_size > 0, flush_s > 0 and compression one of {list(_COMPRESSION)}; "
                              f"got {chunk_size}, {flush_s}, {compression!r}")
@@ -360,6 +361,8 @@ class McapLog:
         try:
             self._writer = Writer(self._fh, chunk_size=_NO_SIZE_TRIGGER, compression=_COMPRESSION[compression])
             self._writer.start(profile="", library="quadfdi")
+            if metadata is not None:  # right after the header: readable however the file ends (mcap_metadata)
+                self._writer.add_metadata(*metadata)
             self._fh.flush()  # the header on disk: even a file killed at once is recognisably MCAP
         except OSError as exc:
             self._fail(exc)
@@ -801,6 +804,28 @@ def read_mcap(path: str | Path, topics: Collection[str] | None = None, position:
                     f"on channel{'s' * (len(orphan_ids) > 1)} {ids}, defined nowhere in the file (lost with a "
                     "damaged chunk)",
                     messages_lost=orphans[0]))
+
+
+def mcap_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """The metadata records (name -> string map) before the file's first chunk, where quadfdi writes its
+    run settings: found in a file cut short too. Raises McapError for a file that does not start as
+    MCAP, OSError when unreadable."""
+    found: dict[str, dict[str, str]] = {}
+    with open(path, "rb") as fh:
+        if fh.read(len(MAGIC)) != MAGIC:
+            raise McapError("no MCAP magic at the start")
+        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            pos = len(MAGIC)
+            while (frame := _frame(data, pos, len(data))) is not None and frame[0] in (Opcode.HEADER, Opcode.METADATA):
+                opcode, end = frame
+                if opcode == Opcode.METADATA:
+                    try:
+                        record = Metadata.read(ReadDataStream(io.BytesIO(data[pos + _RECORD_HEAD.size:end])))
+                    except Exception as exc:  # noqa: BLE001 - bytes that are not what the record says
+                        raise McapError(f"damaged metadata record at byte {pos}: {exc}") from None
+                    found[record.name] = dict(record.metadata)
+                pos = end
+    return found
 
 
 def mcap_topics(path: str | Path, on_damage: OnDamage | None = None) -> list[str]:

@@ -206,12 +206,13 @@ class Monitor:
 
 
 def replay(bundle: Bundle, source: Iterable[Message], *, on_event: Callable[[Event], Any] | None = None,
-           log: McapLog | None = None, progress: TextIO | None = None) -> ReplaySummary:
+           log: McapLog | None = None, progress: TextIO | None = None, aligner: Aligner | None = None
+           ) -> ReplaySummary:
     """Every message of a recorded flight through a fresh Monitor, as fast as the CPU goes. With a
     `progress` stream, a bar (for sources that know how far through their file they are) is
     redrawn there every PROGRESS_S while the replay takes longer than that. The summary carries the
     Damage notes of a file source (a file cut short or damaged, read anyway)."""
-    monitor = Monitor(bundle, log=log, on_event=on_event)
+    monitor = Monitor(bundle, log=log, on_event=on_event, aligner=aligner)
     start = last = time.perf_counter()
     fraction = getattr(source, "fraction", None)
     drawn = False

@@ -20,10 +20,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from quadfdi.core.profile import VehicleProfile
-from quadfdi.models.align import Aligner
-from quadfdi.models.bundle import Bundle
 from quadfdi.models.decision import Event
+from quadfdi.models.detector import metadata_of
+from quadfdi.models.detector import resolve as resolve_detector
 
 from .alerter import Alerter
 from .config import DaemonConfig
@@ -60,7 +59,8 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
     stop = stop or threading.Event()
     notifier = notifier or Notifier()
     out, err = out or sys.stdout, err or sys.stderr
-    bundle = Bundle.load(cfg.model)
+    detector = resolve_detector(cfg.model, cfg.profile, cfg.profile_options())
+    bundle = detector.bundle
     signer = None
     if cfg.signing_key is not None:
         signer = Signer(load_key(cfg.signing_key), cfg.state_dir or _systemd_state_dir())
@@ -87,10 +87,9 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
             events_out.write(event.to_json() + "\n")
             events_out.flush()
 
-        log = _open_log(cfg, err)
+        log = _open_log(cfg, err, metadata_of(detector))
         stats.mcap = None if log is None else str(log.path)
-        aligner = Aligner(VehicleProfile().with_changes(altitude=cfg.altitude, inputs=cfg.inputs, frame=cfg.frame,
-                                                         gap_s=cfg.gap_s, stale_s=cfg.stale_s))
+        aligner = detector.aligner()
         alerter = Alerter(send, repeat_s=cfg.repeat_s, residual_hz=cfg.residual_hz, signer=signer)
 
         def on_monitoring(sysid: int, reason: str | None) -> None:
@@ -169,8 +168,9 @@ def _systemd_state_dir() -> Path | None:
     return Path(value.split(":")[0]) if value else None
 
 
-def _open_log(cfg: DaemonConfig, err: TextIO) -> McapLog | RotatingLog | None:
-    """The MCAP log the options ask for (rotating when a size or age limit is set), or None."""
+def _open_log(cfg: DaemonConfig, err: TextIO, metadata: tuple[str, dict[str, str]]) -> McapLog | RotatingLog | None:
+    """The MCAP log the options ask for (rotating when a size or age limit is set), or None; each file
+    starts with `metadata`, the detector's settings."""
     if cfg.mcap is None:
         return None
 
@@ -178,9 +178,9 @@ def _open_log(cfg: DaemonConfig, err: TextIO) -> McapLog | RotatingLog | None:
         _say(err, f"MCAP log stopped: {reason}; detection and alerts go on")
 
     if cfg.mcap_max_mb is None and cfg.mcap_max_h is None:
-        log: McapLog | RotatingLog = McapLog(cfg.mcap, on_error=on_error)
+        log: McapLog | RotatingLog = McapLog(cfg.mcap, on_error=on_error, metadata=metadata)
     else:
-        log = RotatingLog(cfg.mcap, on_error=on_error,
+        log = RotatingLog(cfg.mcap, on_error=on_error, metadata=metadata,
                           max_bytes=None if cfg.mcap_max_mb is None else int(cfg.mcap_max_mb * 1e6),
                           max_s=None if cfg.mcap_max_h is None else cfg.mcap_max_h * 3600.0)
     if log.created is not None:

@@ -274,6 +274,20 @@ class McapSource(_FileSource):
         except (McapError, EOFError, ValueError, KeyError, IndexError) as exc:
             raise DataError(f"{self.path}: corrupt MCAP file: {exc or type(exc).__name__}") from None
 
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """The file's metadata records before its first chunk (a daemon's run settings); DataError when the
+        file is not MCAP or unreadable."""
+        from mcap.exceptions import McapError
+
+        from quadfdi.daemon.mcap_log import mcap_metadata
+
+        try:
+            return mcap_metadata(self.path)
+        except OSError as exc:
+            raise DataError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
+        except McapError as exc:
+            raise DataError(f"{self.path}: corrupt MCAP file: {exc}") from None
+
     def topics(self, on_damage: OnDamage | None = None) -> list[str]:
         """The channel topics, from the file's summary or, for a file cut short, a scan of its records
         (whose Damage notes go to `on_damage`)."""

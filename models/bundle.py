@@ -5,6 +5,7 @@
     hw.npz          the Hammerstein-Wiener parameters (np.savez, loaded with allow_pickle=False)
     mlp.npz         the classifier weights (same)
     norm.npz        per-feature fault-free mean and std the classifier's inputs are scaled by
+    profile.json    the vehicle profile the model's ticks are built with (absent: this project's simulator)
 
 Nothing is unpickled and no code runs on load; a file whose hash differs from the manifest, a
 missing file or another format version is refused with one line naming the problem.
@@ -20,6 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from quadfdi.core.profile import VehicleProfile
+from quadfdi.core.profile import load as load_profile
+from quadfdi.core.profile import save as save_profile
+
 from .classifier import MLP
 from .decision import DecisionRule
 from .errors import ModelFileError
@@ -30,6 +35,7 @@ FORMAT = "quadfdi-model-1"
 #: The feature code a model was trained with: the classifier's inputs mean nothing with other code.
 FEATURE_SOURCES = ("regressors.py", "residuals.py", "pwl.py", "hammerstein_wiener.py")
 FILES = ("hw.npz", "mlp.npz", "norm.npz")
+PROFILE_FILE = "profile.json"
 #: The committed default model, used whenever no --model is given.
 DEFAULT_DIR = Path(__file__).parent / "default"
 #: Scaled features are clipped here: far outside training, a tanh net's answer means nothing.
@@ -47,6 +53,8 @@ class Bundle:
     std: np.ndarray
     rule: DecisionRule = field(default_factory=DecisionRule)
     info: dict = field(default_factory=dict)
+    profile: VehicleProfile | None = None  # None: this project's simulator
+    digest: str = ""  # of the manifest it was loaded from (names the model in a run's settings)
 
     def __post_init__(self) -> None:
         unknown = [f for f in self.features if f not in FEATURES]
@@ -66,9 +74,13 @@ class Bundle:
         self.mlp.save(folder / "mlp.npz")
         with open(folder / "norm.npz", "wb") as fh:
             np.savez(fh, mean=self.mean, std=self.std)
+        files = FILES
+        if self.profile is not None:
+            save_profile(self.profile, folder / PROFILE_FILE)
+            files += (PROFILE_FILE,)
         manifest = {"format": FORMAT, "feature_code": feature_code(), "features": list(self.features),
                     "rule": asdict(self.rule),
-                    "files": {name: _sha256(folder / name) for name in FILES}, **self.info}
+                    "files": {name: _sha256(folder / name) for name in files}, **self.info}
         (folder / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
         return folder
 
@@ -80,7 +92,8 @@ class Bundle:
         if not folder.is_dir():
             raise ModelFileError(f"{folder}: not a model directory")
         try:
-            manifest = json.loads(path.read_text())
+            text = path.read_text()
+            manifest = json.loads(text)
         except FileNotFoundError:
             if (folder / "hw.npz").is_file():
                 raise ModelFileError(f"{folder}: a Hammerstein-Wiener model from `quadfdi identify`, not yet a "
@@ -113,12 +126,21 @@ class Bundle:
         if mean.shape != (len(features),) or std.shape != mean.shape or not np.all(std > 0) \
                 or not np.all(np.isfinite(mean)):
             raise ModelFileError(f"{folder / 'norm.npz'}: normalisation does not match the {len(features)} features")
+        profile = None
+        if PROFILE_FILE in hashes:
+            if not (folder / PROFILE_FILE).is_file():
+                raise ModelFileError(f"{folder / PROFILE_FILE}: missing")
+            if _sha256(folder / PROFILE_FILE) != hashes[PROFILE_FILE]:
+                raise ModelFileError(f"{folder / PROFILE_FILE}: SHA-256 differs from the manifest (tampered or "
+                                     "mismatched)")
+            profile = load_profile(folder / PROFILE_FILE)
         mlp = MLP.load(folder / "mlp.npz")
         if mlp.n_in != len(features):
             raise ModelFileError(f"{folder / 'mlp.npz'}: classifier takes {mlp.n_in} inputs, manifest lists "
                                  f"{len(features)} features")
         info = {k: v for k, v in manifest.items() if k not in ("format", "feature_code", "features", "rule", "files")}
-        return cls(HammersteinWiener.load(folder / "hw.npz"), mlp, features, mean, std, rule, info)
+        return cls(HammersteinWiener.load(folder / "hw.npz"), mlp, features, mean, std, rule, info, profile,
+                   hashlib.sha256(text.encode()).hexdigest()[:16])
 
 
 def feature_code() -> str:

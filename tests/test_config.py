@@ -29,7 +29,7 @@ def test_precedence_flag_env_file_default(tmp_path: Path) -> None:
     assert (cfg.residual_hz, origins["residual_hz"]) == (4.0, Origin.FLAG)
     assert (cfg.repeat_s, origins["repeat_s"]) == (20.0, Origin.ENV)
     assert (cfg.listen, origins["listen"]) == ("udpin:127.0.0.1:1", Origin.FILE)
-    assert (cfg.gap_s, origins["gap_s"]) == (1.0, Origin.DEFAULT)
+    assert (cfg.gap_s, origins["gap_s"]) == (None, Origin.DEFAULT)  # not set: the vehicle profile's
 
 
 def test_daemon_table_env_lists_and_enums(tmp_path: Path) -> None:
