@@ -47,7 +47,7 @@ class Bundle:
     """HW model + classifier + normalisation + decision rule, with the manifest's facts."""
 
     hw: HammersteinWiener
-    mlp: MLP
+    mlp: MLP | None  # None: residuals only (an identified HW model without a classifier yet)
     features: tuple[str, ...]
     mean: np.ndarray
     std: np.ndarray
@@ -84,9 +84,16 @@ class Bundle:
         (folder / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
         return folder
 
+    @property
+    def residuals_only(self) -> bool:
+        """Whether this is an identified HW model without a classifier: residuals, no classes."""
+        return self.mlp is None
+
     @classmethod
-    def load(cls, folder: str | Path | None = None) -> Bundle:
-        """Read and verify a model directory (the committed default when folder is None)."""
+    def load(cls, folder: str | Path | None = None, residuals_only: bool = False) -> Bundle:
+        """Read and verify a model directory (the committed default when folder is None). With
+        `residuals_only`, a folder from `quadfdi identify` (hw.npz and profile.json, no classifier yet)
+        is taken too, as a model that gives residuals and no classes."""
         folder = Path(folder) if folder is not None else DEFAULT_DIR
         path = folder / "manifest.json"
         if not folder.is_dir():
@@ -95,6 +102,8 @@ class Bundle:
             text = path.read_text()
             manifest = json.loads(text)
         except FileNotFoundError:
+            if (folder / "hw.npz").is_file() and residuals_only:
+                return cls._identified(folder)
             if (folder / "hw.npz").is_file():
                 raise ModelFileError(f"{folder}: a Hammerstein-Wiener model from `quadfdi identify`, not yet a "
                                      f"detector (no manifest.json): `quadfdi train --hw {folder} --out MODEL` makes "
@@ -141,6 +150,14 @@ class Bundle:
         info = {k: v for k, v in manifest.items() if k not in ("format", "feature_code", "features", "rule", "files")}
         return cls(HammersteinWiener.load(folder / "hw.npz"), mlp, features, mean, std, rule, info, profile,
                    hashlib.sha256(text.encode()).hexdigest()[:16])
+
+
+    @classmethod
+    def _identified(cls, folder: Path) -> Bundle:
+        """An identify folder: its HW model and the profile it was identified with, no classifier."""
+        profile = load_profile(folder / PROFILE_FILE) if (folder / PROFILE_FILE).is_file() else None
+        return cls(HammersteinWiener.load(folder / "hw.npz"), None, (), np.zeros(0), np.ones(0),
+                   info={"residuals_only": True}, profile=profile, digest=_sha256(folder / "hw.npz")[:16])
 
 
 def feature_code() -> str:

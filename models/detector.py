@@ -54,10 +54,12 @@ class Detector:
 
 
 def resolve(model: str | Path | None = None, profile_file: str | Path | None = None,
-            options: Mapping[str, Any] | None = None, recorded: Mapping[str, Any] | None = None) -> Detector:
+            options: Mapping[str, Any] | None = None, recorded: Mapping[str, Any] | None = None,
+            residuals_only: bool = False) -> Detector:
     """Load the model and resolve the profile (see the module's precedence). `options` holds the
-    PROFILE_OPTIONS that were given (None: not given); `recorded` is a replayed run's `settings`."""
-    bundle = Bundle.load(model)
+    PROFILE_OPTIONS that were given (None: not given); `recorded` is a replayed run's `settings`;
+    `residuals_only` also takes an identified HW model without a classifier (Bundle.load)."""
+    bundle = Bundle.load(model, residuals_only)
     if profile_file is not None:
         profile = load(profile_file)
     elif recorded is not None and "profile" in recorded:

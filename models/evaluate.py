@@ -30,9 +30,9 @@ from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import load_scenario
 from quadfdi.sim.telemetry import flight_packets
 
-from .bundle import Bundle
 from .dataset import HELDOUT_SEED, FlightSpec, heldout_suite, long_suite
 from .decision import EventKind
+from .detector import Detector, resolve
 from .errors import DataError
 from .pipeline import Pipeline
 from .pool import flight_pool
@@ -90,12 +90,12 @@ def suite_specs(suite: str) -> list[FlightSpec]:
     return specs
 
 
-def run_flight(bundle: Bundle, spec: FlightSpec) -> FlightResult:
-    """Fly one spec through the MAVLink stream and the pipeline, and score it."""
+def run_flight(detector: Detector, spec: FlightSpec) -> FlightResult:
+    """Fly one spec through the MAVLink stream and the detector's pipeline, and score it."""
     log = simulate(spec.scenario)
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
-    pipeline = Pipeline(bundle)
+    pipeline = Pipeline(detector.bundle, detector.aligner())
     events = []
     for packet in flight_packets(log):
         for msg in parser.parse_buffer(packet.data) or ():
@@ -117,17 +117,17 @@ def run_flight(bundle: Bundle, spec: FlightSpec) -> FlightResult:
                         isolated, delay, wrong, len(before), false_clears)
 
 
-_BUNDLE: Bundle | None = None
+_DETECTOR: Detector | None = None
 
 
 def _init(folder: str | None) -> None:
-    global _BUNDLE
-    _BUNDLE = Bundle.load(folder)
+    global _DETECTOR
+    _DETECTOR = resolve(folder)
 
 
 def _run(spec: FlightSpec) -> FlightResult:
-    assert _BUNDLE is not None
-    return run_flight(_BUNDLE, spec)
+    assert _DETECTOR is not None
+    return run_flight(_DETECTOR, spec)
 
 
 @dataclass
@@ -200,7 +200,7 @@ def _pct(v: float | None) -> str:
 def evaluate(suite: str, model: str | None = None, progress: Progress | None = None,
              workers: int = 0) -> EvaluationReport:
     """Run a suite through the pipeline with the model directory (default model when None)."""
-    Bundle.load(model)  # refuse a bad model before flying anything
+    resolve(model)  # refuse a bad model before flying anything
     specs = suite_specs(suite)
     start = time.perf_counter()
     results = []
