@@ -390,3 +390,24 @@ def test_servo_channels_follow_the_profiles_motor_outputs() -> None:
     swapped = plus.with_changes(motors=tuple(replace(m, output=5 - m.output) for m in plus.motors))
     a, b = _servo_tick(plus, (1500, 1600, 1550, 1450)).u, _servo_tick(swapped, (1450, 1550, 1600, 1500)).u
     np.testing.assert_allclose(a, b)
+
+
+def test_ardupilots_highres_imu_magnetometer_scale_does_not_drop_the_imu(flight) -> None:
+    """ArduPilot fills HIGHRES_IMU.xmag/ymag/zmag with milligauss x 1000 (a 0.5 gauss field reads 500000): the
+    aligner does not use the magnetometer, so such values must not make the message count as corrupt."""
+    log, msgs = flight
+    stream = [_with(m, xmag=250_000.0, ymag=-120_000.0, zmag=480_000.0) if m.get_type() == "HIGHRES_IMU" else m
+              for m in msgs]
+    aligner, ticks = _run(stream, Aligner(VehicleProfile(altitude=AltitudeSource.HIGHRES_IMU)))
+    assert aligner.stats(1).invalid == 0
+    np.testing.assert_allclose(_col(ticks, "accel"), log.accel, **F32)
+    np.testing.assert_allclose(_col(ticks, "y")[:, 0], log.y_meas[:, 0], **F32)  # pressure_alt, the barometer
+
+
+def test_raw_imu_takes_the_profiles_scale(flight) -> None:
+    log, msgs = flight
+    counts = np.round(log.accel * 100.0).astype(int)  # a sensor whose counts are cm/s^2
+    stream = _with_before_attitude(_without(msgs, "HIGHRES_IMU"), lambda k: mavlink.MAVLink_raw_imu_message(
+        int(log.t[k] * 1e6), *(int(v) for v in counts[k]), 0, 0, 0, 0, 0, 0))
+    _, ticks = _run(stream, Aligner(VehicleProfile(raw_imu_scale=0.01)))
+    np.testing.assert_allclose(_col(ticks, "accel"), counts * 0.01, rtol=1e-12)
