@@ -467,7 +467,7 @@ def evaluate(suite: str, model_dir: Path | None, as_json: bool) -> None:
 #: How each daemon option is spelled as a flag (the help and defaults come from daemon.config).
 _FLAG_KWARGS: dict[str, dict[str, Any]] = {
     "listen": {"metavar": "URL"}, "alerts": {"multiple": True, "metavar": "udpout:HOST:PORT"},
-    "reply": {}, "mcap": {"metavar": "PATH"},
+    "reply": {}, "request_streams": {}, "mcap": {"metavar": "PATH"},
     "mcap_max_mb": {"type": float}, "mcap_max_h": {"type": float}, "model": {"metavar": "DIR"},
     "events": {"metavar": "FILE"}, "repeat_s": {"type": float}, "residual_hz": {"type": float},
     "altitude": {"metavar": "SOURCE"}, "inputs": {"metavar": "SOURCE"}, "frame": {"metavar": "LAYOUT"},

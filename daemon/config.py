@@ -122,6 +122,9 @@ OPTIONS: tuple[Option, ...] = (
            "connection string (tcp:HOST:PORT, a serial device /dev/ttyACM0,57600)."),
     Option("alerts", (), _texts, "Extra ground stations for alerts, udpout:HOST:PORT each."),
     Option("reply", True, _flag, "Also send alerts back to where each vehicle's telemetry came from."),
+    Option("request_streams", True, _flag, "Ask each vehicle's autopilot (MAV_CMD_SET_MESSAGE_INTERVAL) for the "
+           "messages the detector needs at the model's rate, where they arrive slower; off: leave the vehicle's "
+           "streams as they are (one shared with a ground station)."),
     Option("mcap", None, _path_text, "MCAP log: a file, or a directory for one timestamped file per run."),
     Option("mcap_max_mb", None, _optional(_number(1.0, 1e6)), "Start a new MCAP file after this many MB "
            "(needs --mcap DIR/)."),
@@ -154,6 +157,7 @@ class DaemonConfig:
     listen: str
     alerts: tuple[str, ...]
     reply: bool
+    request_streams: bool
     mcap: str | None
     mcap_max_mb: float | None
     mcap_max_h: float | None

@@ -31,6 +31,7 @@ from .mcap_log import McapLog, RotatingLog, open_text_for_writing
 from .monitor import Monitor
 from .sd_notify import Notifier
 from .signing import Signer, load_key
+from .streams import StreamRequester, wanted_streams
 from .udp import UdpLink, UdpSender, is_udp
 
 POLL_S = 0.2
@@ -99,6 +100,8 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
         monitor = Monitor(bundle, log=log, alerter=alerter, on_event=on_event, aligner=aligner,
                           on_monitoring=on_monitoring)
         resources.callback(_finish, stats, monitor, link, alerter, signer, notifier)
+        streams = None if not cfg.request_streams else StreamRequester(wanted_streams(
+            aligner.inputs_message, aligner.altitude_message, bundle.hw.rate_hz), alerter.encoder)
         monitor.pipeline.warm_up()
         # everything loaded so far (numba, pymavlink, the model) lives as long as the daemon: keep it
         # out of the garbage collector's full passes, which otherwise stall the loop for ~0.1 s
@@ -106,12 +109,13 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
         if on_ready is not None:
             on_ready(link)
         notifier.ready(f"listening on {link.describe()}")
-        _loop(cfg, stop, link, monitor, notifier, signer, log, stats, err)
+        _loop(cfg, stop, link, monitor, notifier, signer, log, stats, err, streams)
     return stats
 
 
 def _loop(cfg: DaemonConfig, stop: threading.Event, link: Link, monitor: Monitor, notifier: Notifier,
-          signer: Signer | None, log: McapLog | RotatingLog | None, stats: DaemonStats, err: TextIO) -> None:
+          signer: Signer | None, log: McapLog | RotatingLog | None, stats: DaemonStats, err: TextIO,
+          streams: StreamRequester | None = None) -> None:
     """Receive, handle, keep house, until stopped; no one message or error ends it."""
     status_t, status_ticks = time.monotonic(), 0
     while not stop.is_set():
@@ -122,12 +126,20 @@ def _loop(cfg: DaemonConfig, stop: threading.Event, link: Link, monitor: Monitor
             items = []
         for item in items:
             try:
+                if streams is not None:
+                    streams.observe(item.msg, time.monotonic())
                 monitor.handle(item, time.monotonic())
             except Exception as exc:  # noqa: BLE001 - the daemon must outlive any one message
                 _report(stats, exc, err)
         now = time.monotonic()
         try:
             monitor.housekeeping(now)
+            if streams is not None:  # the stream requests go to the vehicle only, whatever --no-reply says
+                due = streams.due(now)
+                for data, sysid in due.packets:
+                    link.send(data, sysid)
+                for line in due.said:
+                    _say(err, line)
         except Exception as exc:  # noqa: BLE001
             _report(stats, exc, err)
         notifier.ping(now)
