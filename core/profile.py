@@ -56,6 +56,15 @@ class InputSource(StrEnum):
     SERVO_OUTPUT_RAW = "servo_output_raw"  # motor PWM, through the thrust curve and the mixer
 
 
+class ImuSource(StrEnum):
+    """Which IMU message the vehicle is asked for (the aligner takes the best one that arrives:
+    HIGHRES_IMU over SCALED_IMU over RAW_IMU); a member's name is the message's."""
+
+    HIGHRES_IMU = "highres_imu"  # m/s^2
+    SCALED_IMU = "scaled_imu"  # mG
+    RAW_IMU = "raw_imu"  # counts, times raw_imu_scale
+
+
 class Frame(StrEnum):
     """Named quad motor layouts (see `motors_of`): this project's simulator's `plus`; ArduPilot's QUAD
     frame types `ardupilot-plus` (FRAME_CLASS 1, FRAME_TYPE 0), `x` (1) and `h` (3)."""
@@ -145,6 +154,7 @@ class VehicleProfile:
     autopilot: Autopilot = Autopilot.QUADFDI
     altitude: AltitudeSource = AltitudeSource.ALTITUDE
     inputs: InputSource = InputSource.ACTUATOR_CONTROL_TARGET
+    imu: ImuSource = ImuSource.HIGHRES_IMU
     frame: Frame = Frame.PLUS
     motors: tuple[Motor, ...] = field(default_factory=lambda: motors_of(Frame.PLUS))
     thrust: ThrustCurve = field(default_factory=ThrustCurve)
@@ -173,6 +183,11 @@ class VehicleProfile:
         return self.inputs.name
 
     @property
+    def imu_message(self) -> str:
+        """The IMU message the vehicle is asked for."""
+        return self.imu.name
+
+    @property
     def altitude_message(self) -> str:
         """The message the altitude comes from."""
         return self.altitude.name
@@ -194,7 +209,8 @@ def to_dict(profile: VehicleProfile) -> dict[str, Any]:
     return data
 
 
-_ENUMS = {"autopilot": Autopilot, "altitude": AltitudeSource, "inputs": InputSource, "frame": Frame}
+_ENUMS = {"autopilot": Autopilot, "altitude": AltitudeSource, "inputs": InputSource, "imu": ImuSource,
+          "frame": Frame}
 _NUMBERS = {"arm_m": (0.0, 100.0), "yaw_m": (0.0, 100.0), "raw_imu_scale": (0.0, 100.0),
             "gap_s": (0.05, 3600.0), "stale_s": (0.05, 3600.0)}
 

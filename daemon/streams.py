@@ -33,6 +33,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from quadfdi.core.profile import VehicleProfile
+
 ACK_TIMEOUT_S = 1.0
 MAX_TRIES = 3
 #: Listen this long (s) to a newly heard (or rebooted) vehicle before asking for what it lacks.
@@ -56,11 +58,11 @@ _BOOT_CLOCKS = ("ATTITUDE", "SYSTEM_TIME")
 _RETRY_RESULTS = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_IN_PROGRESS)
 
 
-def wanted_streams(inputs_message: str, altitude_message: str, rate_hz: float) -> dict[str, float]:
-    """The messages the detector needs, at the model's tick rate (Hz): the ticks (ATTITUDE), the
-    control inputs and the altitude (an Aligner's `inputs_message` and `altitude_message`), and the
-    IMU (HIGHRES_IMU)."""
-    return dict.fromkeys(("ATTITUDE", inputs_message, altitude_message, "HIGHRES_IMU"), float(rate_hz))
+def wanted_streams(profile: VehicleProfile, rate_hz: float) -> dict[str, float]:
+    """The messages the detector needs, at the model's tick rate (Hz): the ticks (ATTITUDE), and the
+    profile's control inputs, altitude and IMU."""
+    return dict.fromkeys(("ATTITUDE", profile.inputs_message, profile.altitude_message, profile.imu_message),
+                         float(rate_hz))
 
 
 @dataclass(frozen=True)

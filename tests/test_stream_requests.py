@@ -15,13 +15,14 @@ import pytest
 from flights import decoded, heartbeat
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from quadfdi.core.profile import AltitudeSource, ImuSource, InputSource, VehicleProfile
 from quadfdi.daemon.config import DaemonConfig
 from quadfdi.daemon.service import run_daemon
 from quadfdi.daemon.streams import ACK_TIMEOUT_S, MAX_TRIES, SILENT_S, WINDOW_S, StreamRequester, wanted_streams
 
 ATTITUDE, SERVO, ALTITUDE, IMU = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
                                   mavlink.MAVLINK_MSG_ID_ALTITUDE, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
-WANTED = wanted_streams("SERVO_OUTPUT_RAW", "ALTITUDE", 10.0)
+WANTED = wanted_streams(VehicleProfile(inputs=InputSource.SERVO_OUTPUT_RAW), 10.0)
 REFUSED_LINE = "sys 1 refused streams: ALTITUDE (UNSUPPORTED)"
 
 
@@ -153,8 +154,11 @@ def test_asks_for_the_missing_streams_at_the_model_rate_one_at_a_time_as_the_dae
 
 
 def test_wanted_streams_are_the_ticks_inputs_altitude_and_imu() -> None:
-    assert wanted_streams("ACTUATOR_CONTROL_TARGET", "GLOBAL_POSITION_INT", 10.0) == {
+    profile = VehicleProfile(altitude=AltitudeSource.GLOBAL_POSITION_INT)
+    assert wanted_streams(profile, 10.0) == {
         "ATTITUDE": 10.0, "ACTUATOR_CONTROL_TARGET": 10.0, "GLOBAL_POSITION_INT": 10.0, "HIGHRES_IMU": 10.0}
+    assert wanted_streams(VehicleProfile(imu=ImuSource.SCALED_IMU, altitude=AltitudeSource.HIGHRES_IMU), 20.0) == {
+        "ATTITUDE": 20.0, "ACTUATOR_CONTROL_TARGET": 20.0, "HIGHRES_IMU": 20.0, "SCALED_IMU": 20.0}
     with pytest.raises(ValueError, match="NOT_A_MESSAGE"):
         StreamRequester({"NOT_A_MESSAGE": 10.0}, _encoder)
 
