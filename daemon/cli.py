@@ -359,6 +359,42 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
     click.echo(report.to_json() if as_json else report.table())
 
 
+@main.command()
+@click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--sysid", type=click.IntRange(1, 255), help="The vehicle to survey (default: the one sending the most "
+                                                           "ATTITUDE).")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="Write the proposed profile here: TOML for a .toml name, else JSON.")
+@click.option("--json", "as_json", is_flag=True, help="Print the survey as JSON.")
+def profile(logs: tuple[Path, ...], sysid: int | None, out_path: Path | None, as_json: bool) -> None:
+    """Read a vehicle's tlog or MCAP files and propose its vehicle profile: the autopilot from its
+    HEARTBEAT, frame, motor outputs and thrust curve from its PARAM_VALUEs, the input and altitude
+    messages it sends; print it with the message rates actually present and plain notes of what is
+    missing, too slow for the model, or assumed. Exit 0 whenever the logs could be read.
+
+    \b
+    Examples:
+      quadfdi profile flight.tlog
+      quadfdi profile flight1.tlog flight2.mcap --out vehicle.toml
+      quadfdi profile flight.tlog --sysid 2 --json
+    """
+    from quadfdi.core.profile import save
+
+    from .survey import survey
+
+    if out_path is not None:  # before the work, not after it
+        check_not_an_input(out_path, *logs)
+        check_writable(out_path)
+    found = survey(logs, sysid)
+    if out_path is not None:
+        try:
+            save(found.profile, out_path)
+        except OSError as exc:
+            raise OutputError(unwritable(out_path, exc)) from None
+        click.echo(f"profile: wrote {out_path}", err=True)
+    click.echo(json.dumps(found.to_dict(), indent=2) if as_json else found.text())
+
+
 def _progress(prefix: str):
     """A progress callback printing `PREFIX: message` on stderr; the latest message is also what a Ctrl-C
     line says the command got through."""
