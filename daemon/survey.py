@@ -156,7 +156,7 @@ def default_model_rate_hz() -> float:
     return HammersteinWiener.load(DEFAULT_DIR / MODEL_FILE).rate_hz
 
 
-def survey(paths: Sequence[Path], sysid: int | None = None, model_rate_hz: float | None = None) -> Survey:
+def survey(paths: Sequence[Path | str], sysid: int | None = None, model_rate_hz: float | None = None) -> Survey:
     """Survey the logs (tlog or MCAP) for one vehicle (`sysid`, else the one sending the most ATTITUDE):
     the profile they suggest, its messages' rates, and notes of what is missing or assumed, judged against
     `model_rate_hz` (default: the default model's). DataError for an unreadable file, or a `sysid` that
@@ -338,8 +338,9 @@ def _profile(autopilot: Autopilot, vehicle: _Vehicle, rates: dict[str, float], r
 def _assumed_vehicle(autopilot: Autopilot, notes: list[str]) -> tuple[Frame, dict[int, int], ThrustCurve]:
     """What is proposed for an autopilot whose parameters are not read (yet)."""
     thrust = _ardupilot_curve({}, [])
-    notes.append(f"{autopilot.value}'s parameters are not read (yet): frame {ASSUMED_FRAME.value}, motors on outputs "
-                 f"1-4 and ArduPilot's default thrust curve ({_curve_text(thrust)}) assumed")
+    who = "PX4's" if autopilot is Autopilot.PX4 else "this autopilot's"
+    notes.append(f"{who} parameters are not read (yet): frame {ASSUMED_FRAME.value}, motors on outputs 1-4 and "
+                 f"ArduPilot's default thrust curve ({_curve_text(thrust)}) assumed")
     return ASSUMED_FRAME, {}, thrust
 
 
@@ -400,9 +401,8 @@ def _motor_outputs(params: dict[str, float], notes: list[str]) -> dict[int, int]
         notes.append(f"no servo output drives motor {', '.join(map(str, missing))} (SERVOn_FUNCTION "
                      f"{', '.join(str(32 + m) for m in missing)}): assumed on output "
                      f"{', '.join(map(str, missing))}")
-    taken = {c for m, c in outputs.items()}
     for m in missing:
-        if m in taken:  # its own number drives another motor: the assumption cannot hold
+        if m in outputs.values():  # its own number drives another motor: the assumption cannot hold
             notes.append(f"output {m} drives another motor: motor outputs 1-4 assumed instead")
             return {}
     return dict(sorted(outputs.items()))
@@ -431,8 +431,11 @@ def _ardupilot_curve(params: dict[str, float], notes: list[str]) -> ThrustCurve:
     if params and absent:
         notes.append(f"no {', '.join(k for k in _ARDUPILOT_DEFAULTS if k not in params)}: ArduPilot's defaults "
                      f"assumed ({', '.join(absent)})")
-    curve = ThrustCurve(pwm_min, pwm_max, values["MOT_SPIN_MIN"], values["MOT_SPIN_MAX"],
-                        min(max(values["MOT_THST_EXPO"], 0.0), 1.0), 1.0)
+    expo = min(max(values["MOT_THST_EXPO"], 0.0), 1.0)
+    if expo != values["MOT_THST_EXPO"]:
+        notes.append(f"MOT_THST_EXPO {values['MOT_THST_EXPO']:g}: quadfdi's thrust curve takes 0 to 1, "
+                     f"{expo:g} proposed")
+    curve = ThrustCurve(pwm_min, pwm_max, values["MOT_SPIN_MIN"], values["MOT_SPIN_MAX"], expo, 1.0)
     problem = curve.problem()
     if problem is not None:
         default = ThrustCurve(*_DEFAULT_THROTTLE_RANGE, *_ARDUPILOT_DEFAULTS.values(), 1.0)
@@ -474,8 +477,6 @@ def _ask(autopilot: Autopilot, params: dict[str, float], name: str, rate_hz: flo
     if autopilot is Autopilot.QUADFDI:
         return f"the simulator sends every stream at its --rate: fly it with --rate {hz} or more"
     if autopilot is Autopilot.ARDUPILOT:
-        if name == "ALTITUDE":
-            return "ArduPilot does not send ALTITUDE: propose another altitude source"
         group = ARDUPILOT_STREAMS.get(name)
         if group is not None:
             prefix = "MAV1_" if any(k.startswith("MAV1_") for k in params) else "SR0_"

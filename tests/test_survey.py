@@ -26,6 +26,7 @@ from quadfdi.core.profile import (
     motors_of,
 )
 from quadfdi.daemon.cli import main
+from quadfdi.daemon.mcap_log import McapLog
 from quadfdi.daemon.sources import Message, open_source
 from quadfdi.daemon.survey import Survey, survey
 from quadfdi.models.errors import DataError
@@ -155,6 +156,19 @@ def test_this_projects_simulator_gives_its_own_profile(tmp_path: Path) -> None:
     assert found.rates["ATTITUDE"] == found.rates["ACTUATOR_CONTROL_TARGET"] == pytest.approx(10.0)
     assert [n for n in found.notes if "the model needs" in n] == []
     assert found.while_armed and found.model_rate_hz == pytest.approx(10.0)
+
+
+def test_the_daemons_mcap_gives_what_the_tlog_gives_and_several_files_are_one_survey(tmp_path: Path) -> None:
+    tlog = _sim_log(tmp_path / "sim.tlog")
+    with McapLog(tmp_path / "sim.mcap") as log:
+        for item in open_source(tlog):
+            log.mavlink(item.t_recv, item.msg)
+    from_tlog, from_mcap = survey([tlog]), survey([tmp_path / "sim.mcap"])
+    assert (from_mcap.profile, from_mcap.rates) == (from_tlog.profile, from_tlog.rates)
+    assert from_mcap.notes == from_tlog.notes
+    both = survey([tlog, tmp_path / "sim.mcap"])
+    assert both.files == (str(tlog), str(tmp_path / "sim.mcap")) and both.rates == from_tlog.rates
+    assert both.measured_s == pytest.approx(2 * from_tlog.measured_s)
 
 
 def test_no_imu_no_attitude_and_slow_inputs_are_notes(tmp_path: Path) -> None:
