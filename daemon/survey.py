@@ -37,6 +37,7 @@ from quadfdi.core.profile import (
     AltitudeSource,
     Autopilot,
     Frame,
+    ImuSource,
     InputSource,
     ThrustCurve,
     VehicleProfile,
@@ -180,7 +181,7 @@ def survey(paths: Sequence[Path | str], sysid: int | None = None, model_rate_hz:
     head: list[str] = []
     autopilot = _autopilot(vehicle, head)
     profile = _profile(autopilot, vehicle, rates, rate_hz, head)
-    uses = _uses(profile, rates)
+    uses = _uses(profile)
     needs = _needs(autopilot, vehicle.params, rates, uses, rate_hz)
     if autopilot is not Autopilot.QUADFDI:
         head.append("inputs are in units of one motor's full thrust (thrust max_n 1, arm_m = yaw_m = 1): a model "
@@ -327,11 +328,12 @@ def _profile(autopilot: Autopilot, vehicle: _Vehicle, rates: dict[str, float], r
     present = "ALTITUDE" in rates
     order = ARDUPILOT_ALTITUDE if autopilot is Autopilot.ARDUPILOT and not present else OTHER_ALTITUDE
     altitude = next((a for a in order if a.name in rates), order[0])
+    imu = ImuSource[next((m for m in IMU_MESSAGES if m in rates), IMU_MESSAGES[0])]
     if autopilot is Autopilot.QUADFDI:
-        return VehicleProfile(autopilot=autopilot, altitude=altitude, inputs=inputs)
+        return VehicleProfile(autopilot=autopilot, altitude=altitude, inputs=inputs, imu=imu)
     frame, outputs, thrust = _ardupilot_vehicle(vehicle, notes) if autopilot is Autopilot.ARDUPILOT \
         else _assumed_vehicle(autopilot, notes)
-    return VehicleProfile(autopilot=autopilot, altitude=altitude, inputs=inputs, frame=frame,
+    return VehicleProfile(autopilot=autopilot, altitude=altitude, inputs=inputs, imu=imu, frame=frame,
                           motors=motors_of(frame, outputs), thrust=thrust, arm_m=1.0, yaw_m=1.0)
 
 
@@ -449,10 +451,10 @@ def _curve_text(curve: ThrustCurve) -> str:
             f"expo {curve.expo:g}")
 
 
-def _uses(profile: VehicleProfile, rates: dict[str, float]) -> dict[str, str]:
+def _uses(profile: VehicleProfile) -> dict[str, str]:
     """The message each model input comes from under this profile."""
-    imu = next((m for m in IMU_MESSAGES if m in rates), IMU_MESSAGES[0])
-    return {"ticks": "ATTITUDE", "inputs": profile.inputs_message, "altitude": profile.altitude_message, "imu": imu}
+    return {"ticks": "ATTITUDE", "inputs": profile.inputs_message, "altitude": profile.altitude_message,
+            "imu": profile.imu_message}
 
 
 def _needs(autopilot: Autopilot, params: dict[str, float], rates: dict[str, float], uses: dict[str, str],
