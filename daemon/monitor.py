@@ -1,9 +1,10 @@
 """The one loop body that live and replay share: a message in; MCAP, pipeline, alerts and events out.
 
     Source -> Monitor.handle -> McapLog (every message, raw and as JSON)
-                             -> Pipeline (per vehicle) -> events -> Alerter (STATUSTEXT) + event lines
-                                                       -> per tick: /fdi/residuals, /fdi/classification,
-                                                          NAMED_VALUE_FLOAT residuals, /fdi/state at 1 Hz
+                             -> Pipeline.feed (per vehicle), which returns what the message produced:
+                                  events -> Alerter (STATUSTEXT) + event lines
+                                  per tick -> /fdi/residuals, /fdi/classification, NAMED_VALUE_FLOAT
+                                              residuals, /fdi/state at 1 Hz, the Watch's verdicts
 
 `quadfdi daemon` calls `handle` for what a UDP link receives (and `housekeeping` between packets);
 `quadfdi replay` calls it for every message of a file, with no alerter. Same object, same order of
@@ -25,7 +26,7 @@ import numpy as np
 from quadfdi.models.align import Aligner
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.decision import Event
-from quadfdi.models.pipeline import Pipeline, Reason, VehicleState
+from quadfdi.models.pipeline import Pipeline, Reason, TickResult, VehicleState
 from quadfdi.models.replay import ReplaySummary
 from quadfdi.models.tick import Tick
 
@@ -55,12 +56,12 @@ def vehicle_time(msg: Any) -> float | None:
 
 
 class Monitor:
-    """Drives one Pipeline and fans its results out to the MCAP log, the alerter and an event sink."""
+    """Drives one Pipeline and fans what each message produced out to the alerter, an event sink and the MCAP log."""
 
     def __init__(self, bundle: Bundle, *, log: McapLog | RotatingLog | None = None, alerter: Alerter | None = None,
                  on_event: Callable[[Event], Any] | None = None, aligner: Aligner | None = None,
                  on_monitoring: MonitoringHook | None = None) -> None:
-        self.pipeline = Pipeline(bundle, aligner, on_tick=self._on_tick, on_heartbeat=self._on_heartbeat)
+        self.pipeline = Pipeline(bundle, aligner)
         self.watch = Watch(self.pipeline)
         self.log = log
         self.alerter = alerter
@@ -71,21 +72,26 @@ class Monitor:
         self._now = 0.0
         self._state_t: dict[int, float] = {}
         self._stale: set[int] = set()
-        self._tick_error: Exception | None = None
 
     def handle(self, item: Message, now: float | None = None) -> list[Event]:
-        """One received message; `now` (monotonic s) times the alerter, default the receive time."""
+        """One received message; `now` (monotonic s) times the alerter, default the receive time. Its
+        events go out first (alerts, then the sink), then the ticks' outputs: an error in one of those is
+        raised after the alerts went out."""
         self.messages += 1
         self._t_recv = item.t_recv
         self._now = item.t_recv if now is None else now
         if self.log is not None:
             self.log.mavlink(item.t_recv, item.msg, vehicle_time(item.msg))
-        events = self.pipeline.feed(item.msg)
+        fed = self.pipeline.feed(item.msg)
+        if fed.heartbeat is not None:
+            self._heartbeat(fed.heartbeat)
+        if not fed.ticks:
+            return []
+        events = fed.events
         for event in events:
             self._announce(event)
-        if self._tick_error is not None:  # raised by the tick hook: reported now, after the events went out
-            error, self._tick_error = self._tick_error, None
-            raise error
+        for taken in fed.ticks:
+            self._tick_outputs(taken)
         return events
 
     def housekeeping(self, now: float) -> None:
@@ -103,28 +109,23 @@ class Monitor:
 
     def _announce(self, event: Event) -> None:
         try:
-            self._alert(event)
+            if self.alerter is not None:
+                self._log_alert(self.alerter.event(event, self._now), event.t)
+            elif self.log is not None:
+                severity, text = alert_text(event)
+                self.log.alert(self._t_recv, event.t, int(severity), text, event.sysid)
+            state = self.pipeline.vehicles.get(event.sysid)
+            if state is not None:
+                self._write_state(state, event.t)
         finally:  # the alert goes out even when the events sink fails (a full disk, a closed pipe)
             if self.on_event is not None:
                 self.on_event(event)
 
-    def _alert(self, event: Event) -> None:
-        severity, text = alert_text(event)
-        self._say(event.sysid, severity, text, event.t, event)
-        state = self.pipeline.vehicles.get(event.sysid)
-        if state is not None:
-            self._write_state(state, event.t)
-
-    def _say(self, sysid: int, severity: Severity, text: str, t: float, event: Event | None = None,
-             repeat: str | None = None) -> None:
-        """Send an alert through the alerter (an event's, or one with a `repeat` key, also remembered for
-        repeats), or, in replay, only log what would have been said; vehicle time `t`."""
+    def _say(self, sysid: int, severity: Severity, text: str, t: float, repeat: str | None = None) -> None:
+        """Send an alert through the alerter (with a `repeat` key, also remembered for repeats), or, in
+        replay, only log what would have been said; vehicle time `t`."""
         if self.alerter is not None:
-            if event is not None:
-                alert = self.alerter.event(event, self._now)
-            else:
-                alert = self.alerter.say(sysid, severity, text, self._now, repeat=repeat)
-            self._log_alert(alert, t)
+            self._log_alert(self.alerter.say(sysid, severity, text, self._now, repeat=repeat), t)
         elif self.log is not None:
             self.log.alert(self._t_recv, t, int(severity), text, sysid)
 
@@ -132,25 +133,21 @@ class Monitor:
         if self.log is not None:
             self.log.alert(self._t_recv, t, int(alert.severity), alert.text, alert.sysid)
 
-    def _on_tick(self, state: VehicleState, tick: Tick) -> None:
-        try:
-            self._tick_outputs(state, tick)
-        except Exception as exc:  # noqa: BLE001 - kept for `handle`, so the tick's events are not lost
-            self._tick_error = exc
-
-    def _tick_outputs(self, state: VehicleState, tick: Tick) -> None:
+    def _tick_outputs(self, taken: TickResult) -> None:
+        """A tick's outputs: the input and monitoring judgements, the residual graphs, the MCAP records."""
+        state, tick = taken.state, taken.tick
         self._check_inputs(state, tick)
         self._tell(state, tick.t, self.watch.tick(state, tick.t, self._t_recv))
         if self.alerter is not None:
             self.alerter.seen(tick.sysid, self._now)
-            if state.residual is not None:
-                self.alerter.residuals(tick.sysid, tick.t, state.residual, self._now)
+            if taken.residual is not None:
+                self.alerter.residuals(tick.sysid, tick.t, taken.residual, self._now)
         if self.log is None:
             return
-        if state.residual is not None:
-            self.log.residuals(self._t_recv, tick.t, tick.sysid, state.residual)
-        if state.proba is not None:
-            self.log.classification(self._t_recv, tick.t, tick.sysid, state.proba)
+        if taken.residual is not None:
+            self.log.residuals(self._t_recv, tick.t, tick.sysid, taken.residual)
+        if taken.proba is not None:
+            self.log.classification(self._t_recv, tick.t, tick.sysid, taken.proba)
         last = self._state_t.get(tick.sysid, -float("inf"))
         if not 0.0 <= tick.t - last < STATE_PERIOD_S:  # due, or the vehicle's clock went back
             self._write_state(state, tick.t)
@@ -165,7 +162,7 @@ class Monitor:
             self._stale.add(tick.sysid)
             self._say(tick.sysid, Severity.WARNING, STALE_TEXT, tick.t)
 
-    def _on_heartbeat(self, state: VehicleState) -> None:
+    def _heartbeat(self, state: VehicleState) -> None:
         """The vehicle's autopilot is on the link: it gets our HEARTBEAT, and may be judged."""
         sysid = state.decider.sysid
         if self.alerter is not None:

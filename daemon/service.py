@@ -1,4 +1,4 @@
-"""`quadfdi daemon`: the live loop. A UDP link feeds the Monitor; alerts go back out.
+"""`quadfdi daemon`: the live loop. A link (`daemon/link.py`) feeds the Monitor; alerts go back out.
 
 The loop waits at most `POLL_S` for packets, so HEARTBEATs and alert repeats keep their timing
 when the vehicle goes quiet, and a stop request (SIGTERM, Ctrl-C, a test's Event) is seen within
@@ -26,12 +26,12 @@ from quadfdi.models.decision import Event
 
 from .alerter import Alerter
 from .config import DaemonConfig
-from .mavutil_link import MavutilLink
+from .link import Link, open_link
 from .mcap_log import McapLog, RotatingLog, open_text_for_writing
 from .monitor import Monitor
 from .sd_notify import Notifier
 from .signing import Signer, load_key
-from .udp import UdpLink, UdpSender, is_udp
+from .udp import UdpSender
 
 POLL_S = 0.2
 #: systemd STATUS= is refreshed this often (s).
@@ -52,8 +52,9 @@ class DaemonStats:
 
 def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: TextIO | None = None,
                err: TextIO | None = None, on_ready: Callable[[Link], None] | None = None,
-               notifier: Notifier | None = None) -> DaemonStats:
-    """Load the model, bind the link, then monitor until `stop` is set (or Ctrl-C). Under systemd
+               notifier: Notifier | None = None, link: Link | None = None) -> DaemonStats:
+    """Load the model, bind the link, then monitor until `stop` is set (or Ctrl-C). An already open
+    `link` is used instead of opening cfg.listen (and left open: its opener closes it). Under systemd
     (`notifier`, default from the environment) READY=1 follows the model load, kernel compilation
     and bind; the loop pings the watchdog and keeps STATUS= current; STOPPING=1 on the way out."""
     stop = stop or threading.Event()
@@ -66,8 +67,9 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
     stats = DaemonStats()
     with contextlib.ExitStack() as resources:  # whatever was opened is closed, however we leave
         # the sockets first: a taken port or a bad --alerts leaves no file behind
-        link = open_link(cfg.listen, signer, cfg.require_signed)
-        resources.callback(link.close)
+        if link is None:
+            link = open_link(cfg.listen, signer, cfg.require_signed)
+            resources.callback(link.close)
         senders = [UdpSender(url) for url in cfg.alerts]
         for sender in senders:
             resources.callback(sender.close)
@@ -150,16 +152,6 @@ def _finish(stats: DaemonStats, monitor: Monitor, link: Link, alerter: Alerter, 
     stats.messages = monitor.messages
     stats.link = vars(link.stats).copy()
     stats.alerts_sent = dict(alerter.sent)
-
-
-Link = UdpLink | MavutilLink
-
-
-def open_link(url: str, signer: Signer | None = None, require_signed: bool = False) -> Link:
-    """The link for a connection string: our UDP link for udpin:/udpout:/udp:, pymavlink's for the rest."""
-    if is_udp(url):
-        return UdpLink(url, signer, require_signed)
-    return MavutilLink(url, signer, require_signed)
 
 
 def _systemd_state_dir() -> Path | None:

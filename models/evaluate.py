@@ -99,7 +99,7 @@ def run_flight(bundle: Bundle, spec: FlightSpec) -> FlightResult:
     events = []
     for packet in flight_packets(log):
         for msg in parser.parse_buffer(packet.data) or ():
-            events.extend(pipeline.feed(msg))
+            events.extend(pipeline.feed(msg).events)
     detections = [e for e in events if e.event is EventKind.FAULT_DETECTED]
     if spec.sensor is None:
         return FlightResult(None, None, 0.0, 0.0, spec.scenario.duration_s, False, None, 0, len(detections))

@@ -14,7 +14,7 @@ HEARTBEAT is taken to be of the model's type.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -96,8 +96,6 @@ class VehicleState:
     held: int = 0  # ticks dropped (then filled in) because an altitude, input or IMU message was lost
     gappy: float = 0.0  # running share of ticks that came after a gap
     previous: Tick | None = None  # the latest tick taken
-    residual: np.ndarray | None = None  # latest shortest-horizon residuals (z, roll, pitch, yaw)
-    proba: np.ndarray | None = None  # latest class probabilities
     events: list[Event] = field(default_factory=list)
     pending: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None  # ticks skipped by decimation: sums
     mav_type: int | None = None  # MAV_TYPE of the vehicle's autopilot HEARTBEAT; None: none seen
@@ -157,20 +155,40 @@ def _interval_mean(pending: tuple[int, np.ndarray, np.ndarray, np.ndarray], tick
     return Tick(tick.sysid, tick.t, tick.y, gyro / n, accel / n, u / n, tick.reset, tick.held)
 
 
-#: Called after every tick taken at the model rate with the vehicle's state (residual, proba, ...).
-TickHook = Callable[["VehicleState", Tick], None]
+@dataclass(frozen=True, slots=True)
+class TickResult:
+    """One tick taken at the model rate and what it produced (for the outputs: logs, graphs, alerts)."""
+
+    state: VehicleState  # the vehicle's state (live: it goes on changing with later ticks)
+    tick: Tick  # the tick as the model took it (interval means; reset when the decider restarted)
+    residual: np.ndarray | None  # shortest-horizon residuals (z, roll, pitch, yaw); None: not classified
+    proba: np.ndarray | None  # class probabilities; None: not classified
+    events: list[Event]
+
+
+@dataclass(frozen=True, slots=True)
+class Fed:
+    """What one message produced: the ticks it made the model take (none, or one on an ATTITUDE), their
+    events, and, for a HEARTBEAT of a vehicle's autopilot, that vehicle's state."""
+
+    ticks: tuple[TickResult, ...] = ()
+    heartbeat: VehicleState | None = None
+
+    @property
+    def events(self) -> list[Event]:
+        """The events of the ticks taken (usually none)."""
+        return [event for taken in self.ticks for event in taken.events]
+
+
+#: What most messages produce.
+NOTHING = Fed()
 
 
 class Pipeline:
-    """Feed messages; get events. One instance handles any number of vehicles independently."""
+    """Feed messages; get what each produced. One instance handles any number of vehicles independently."""
 
-    def __init__(self, bundle: Bundle, aligner: Aligner | None = None, rule: DecisionRule | None = None,
-                 on_tick: TickHook | None = None, on_heartbeat: Callable[[VehicleState], None] | None = None) -> None:
-        """`on_tick` is called after every tick taken, `on_heartbeat` after every HEARTBEAT of a vehicle's
-        autopilot, each with the vehicle's state."""
+    def __init__(self, bundle: Bundle, aligner: Aligner | None = None, rule: DecisionRule | None = None) -> None:
         self.bundle = bundle
-        self.on_tick = on_tick
-        self.on_heartbeat = on_heartbeat
         self.aligner = aligner or Aligner()
         self.rule = rule or bundle.rule
         self.model = ModelArrays.of(bundle.hw)
@@ -192,21 +210,24 @@ class Pipeline:
         return state.applicability(self.model.rate_hz, self.aligner.inputs_message, self.aligner.altitude_message,
                                    since)
 
-    def feed(self, msg: Any) -> list[Event]:
-        """One decoded MAVLink message; the events it caused (usually none)."""
+    def feed(self, msg: Any) -> Fed:
+        """One decoded MAVLink message; what it produced (usually NOTHING)."""
         if msg.get_type() == "HEARTBEAT":
-            self._heartbeat(msg)
-            return []
-        events: list[Event] = []
-        for tick in self.aligner.feed(msg):
-            events.extend(self.tick(tick))
-        return events
+            state = self._heartbeat(msg)
+            return NOTHING if state is None else Fed(heartbeat=state)
+        ticks = self.aligner.feed(msg)
+        if not ticks:
+            return NOTHING
+        taken = tuple(result for result in map(self.tick, ticks) if result is not None)
+        return Fed(taken) if taken else NOTHING
 
     def run(self, messages: Iterable[Any]) -> list[Event]:
         """Every message of a recorded flight, in order; all events."""
         events: list[Event] = []
         for msg in messages:
-            events.extend(self.feed(msg))
+            fed = self.feed(msg)
+            if fed.ticks:  # (most messages take none: no list for them)
+                events.extend(fed.events)
         return events
 
     def _vehicle(self, sysid: int) -> VehicleState:
@@ -216,32 +237,32 @@ class Pipeline:
             state = self.vehicles[sysid] = VehicleState(ResidualGenerator(self.model), Decider(self.rule, sysid))
         return state
 
-    def _heartbeat(self, msg: Any) -> None:
+    def _heartbeat(self, msg: Any) -> VehicleState | None:
         """A HEARTBEAT says what the vehicle is when it comes from its autopilot: component
         MAV_COMP_ID_AUTOPILOT1 and an autopilot other than MAV_AUTOPILOT_INVALID (ground stations,
         companion computers and our own daemon send that; a gimbal or camera of the vehicle may send
-        another autopilot value, but from a component of its own)."""
+        another autopilot value, but from a component of its own). The vehicle's state when it does."""
         if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1:
-            return
+            return None
         state = self._vehicle(msg.get_srcSystem())
         state.mav_type = msg.type
-        if self.on_heartbeat is not None:
-            self.on_heartbeat(state)
+        return state
 
-    def tick(self, tick: Tick) -> list[Event]:
-        """One aligned tick (decimated to the model rate) through residuals, classifier and decider."""
+    def tick(self, tick: Tick) -> TickResult | None:
+        """One aligned tick through residuals, classifier and decider; None when it was not taken (decimated
+        to the model rate, or held over and so dropped to be filled in)."""
         state = self._vehicle(tick.sysid)
         if tick.reset:
             state.pending = None
         if state.last_t is not None and not tick.reset and tick.t - state.last_t < 0.9 * self.period:
             state.pending = _accumulate(state.pending, tick)
-            return []
+            return None
         if tick.held and not tick.reset and state.last_t is not None and state.pending is None:
             # at the model's rate, a lost ALTITUDE, input or IMU message: a held-over value would read
             # as a step in the residuals, so the tick counts as lost and is filled in from its
             # neighbours (in a faster stream a held sub-tick is one of the means averaged)
             state.held += 1
-            return []
+            return None
         if state.pending is not None:  # faster than the model rate: the tick gets its interval's means
             tick = _interval_mean(_accumulate(state.pending, tick), tick)
             state.pending = None
@@ -270,17 +291,15 @@ class Pipeline:
         else:  # without the specific force the altitude residuals are meaningless: no history, no class
             state.residuals.run, raw = 0, None
         if raw is None:
-            state.residual = state.proba = None
+            residual = proba = None
             events = state.decider.update(tick.t, None)
         else:
-            state.residual = raw[:4]
-            state.proba = self.bundle.mlp.predict_proba_one(self.bundle.scale(raw))
+            residual = raw[:4]
+            proba = self.bundle.mlp.predict_proba_one(self.bundle.scale(raw))
             state.classified += 1
-            events = state.decider.update(tick.t, state.proba, raw[_STEP_INDEX])
+            events = state.decider.update(tick.t, proba, raw[_STEP_INDEX])
         state.events.extend(events)
-        if self.on_tick is not None:
-            self.on_tick(state, tick)
-        return events
+        return TickResult(state, tick, residual, proba, events)
 
     def _fill(self, state: VehicleState, before: Tick, after: Tick, missing: int) -> None:
         """Feed `missing` ticks interpolated between two received ones (no classification on them)."""

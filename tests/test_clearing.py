@@ -23,7 +23,7 @@ def _events(sensor: str, end_s: float | None) -> list[tuple[float, str, str]]:
     pipeline, parser, events = Pipeline(Bundle.load()), mavlink.MAVLink(None), []
     for packet in flight_packets(simulate(scenario)):
         for msg in parser.parse_buffer(packet.data) or ():
-            events += pipeline.feed(msg)
+            events += pipeline.feed(msg).events
     return [(e.t, e.event.value, e.fault) for e in events]
 
 

@@ -12,7 +12,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quadfdi.daemon.config import DaemonConfig
 from quadfdi.daemon.demo import demo_scenario
-from quadfdi.daemon.service import open_link, run_daemon
+from quadfdi.daemon.link import open_link
+from quadfdi.daemon.service import run_daemon
 from quadfdi.daemon.udp import LinkError, UdpLink
 from quadfdi.sim.run import simulate
 from quadfdi.sim.telemetry import flight_packets

@@ -118,3 +118,47 @@ def test_the_alert_goes_out_even_when_the_events_sink_fails(flight: Path) -> Non
         except OSError:
             errors += 1
     assert errors == 1 and mon.alerter.sent["STATUSTEXT"] == 1
+
+
+class _FailingLog(McapLog):
+    """An MCAP log whose per-tick records fail (a bug, a full disk the log did not catch)."""
+
+    def residuals(self, *args) -> None:
+        raise OSError(28, "No space left on device")
+
+
+def test_a_failing_tick_output_is_raised_after_the_alert_and_the_event_went_out(flight: Path, tmp_path: Path) -> None:
+    sent: list[bytes] = []
+    events: list = []
+    mon = Monitor(Bundle.load(), alerter=Alerter(lambda data, sysid: sent.append(data)), on_event=events.append,
+                  log=_FailingLog(tmp_path / "r.mcap"))
+    errors = 0
+    for item in TlogSource(flight):
+        try:
+            mon.handle(item, now=item.t_recv)
+        except OSError:
+            errors += 1
+    mon.close()
+    assert errors == mon.pipeline.vehicles[1].classified > 0  # every classified tick's residual record failed
+    (event,) = events
+    text = f"FDI: roll sensor fault (p={event.confidence:.2f})"
+    assert statustexts(sent) == [(1, 2, text)]
+    (alert,) = [json.loads(m.data) for c, m in read_mcap(tmp_path / "r.mcap") if c.topic == "/fdi/alerts"]
+    assert alert["message"] == text
+
+
+def test_the_alert_text_is_worded_once_per_event(flight: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from quadfdi.daemon import alerter as alerter_module
+
+    calls: list = []
+    worded = alerter_module.alert_text
+
+    def counted(event):
+        calls.append(event)
+        return worded(event)
+
+    for module in (alerter_module, monitor_module):
+        monkeypatch.setattr(module, "alert_text", counted)
+    mon = Monitor(Bundle.load(), alerter=Alerter(lambda data, sysid: None))
+    events = [e for item in TlogSource(flight) for e in mon.handle(item, now=item.t_recv)]
+    assert len(events) == 1 and calls == events

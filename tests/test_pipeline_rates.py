@@ -23,12 +23,15 @@ def _events(rate_hz: int, ticks: list | None = None) -> list[tuple[str, str]]:
                                    "noise_std": {"z": 0.01, "roll": 0.003, "pitch": 0.003, "yaw": 0.003},
                                    "faults": [{"sensor": f.sensor, "kind": f.kind.value, "onset_s": f.onset_s,
                                                "magnitude": f.magnitude} for f in base.faults]})
-    pipeline = Pipeline(Bundle.load(), on_tick=None if ticks is None else lambda s, t: ticks.append(t))
+    pipeline = Pipeline(Bundle.load())
     parser = mavlink.MAVLink(None)
     events = []
     for packet in flight_packets(simulate(scenario)):
         for msg in parser.parse_buffer(packet.data) or ():
-            events += pipeline.feed(msg)
+            fed = pipeline.feed(msg)
+            events += fed.events
+            if ticks is not None:
+                ticks += [taken.tick for taken in fed.ticks]
     return [(e.event.value, e.fault) for e in events]
 
 
@@ -50,7 +53,7 @@ def test_altitude_at_half_the_tick_rate_does_not_apply_and_raises_nothing() -> N
                 n += 1
                 if n % 2:
                     continue  # the vehicle sends ALTITUDE at 5 Hz
-            events += pipeline.feed(msg)
+            events += pipeline.feed(msg).events
     state = pipeline.vehicles[1]
     assert events == [] and state.classified == 0
     assert state.applicability(10.0).startswith("altitude, control inputs or IMU arrive slower")
