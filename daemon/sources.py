@@ -26,7 +26,7 @@ import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -35,9 +35,11 @@ from quadfdi.core.errors import unreadable
 from quadfdi.models.align import Aligner, AltitudeSource, InputSource
 from quadfdi.models.errors import DataError
 from quadfdi.models.flight import Flight
-from quadfdi.sim.scenario import Scenario, load_scenario
 
 from .damage import Damage, DamageKind, OnDamage
+
+if TYPE_CHECKING:  # the simulator is imported only to fly a scenario: the runtime stands without it
+    from quadfdi.sim.scenario import Scenario
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 MCAP_TOPIC = "/mavlink/raw"
@@ -337,6 +339,8 @@ def open_source(path: str | Path) -> Source:
     if _looks_like_tlog(head):
         return TlogSource(path)
     if path.suffix.lower() == ".json" and _is_text(head):
+        from quadfdi.sim.scenario import load_scenario
+
         return SimulatorSource(load_scenario(path))  # a scenario file: fly it in-process
     kind = "text" if _is_text(head) else "binary data"
     raise DataError(f"{path}: not a MAVLink log ({kind} without MAVLink packets; expected a .tlog or .mcap file)")

@@ -2,19 +2,34 @@
 
 Built from a stream of Ticks (replay, live) or straight from a simulated FlightLog (training, where
 the values are rounded to float32 as MAVLink carries them), so identification, training and
-detection all read the same fields.
+detection all read the same fields. The log is taken by what it carries (SimulatedTelemetry): the
+runtime does not import the simulator.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from quadfdi.sim.run import FlightLog
-
 from .tick import Tick
+
+
+class SimulatedTelemetry(Protocol):
+    """What a simulated flight's log (quadfdi.sim.run.FlightLog) carries that a Flight is made of."""
+
+    t: np.ndarray  # (N,) flight time, s
+    y_meas: np.ndarray  # (N, 4) measured outputs
+    gyro: np.ndarray  # (N, 3)
+    accel: np.ndarray  # (N, 3)
+    u: np.ndarray  # (N, 4) applied inputs, interval means
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        ...
 
 
 @dataclass
@@ -56,7 +71,7 @@ class Flight:
                      for name in ("t", "y", "gyro", "accel", "u", "reset")))
 
     @classmethod
-    def from_log(cls, log: FlightLog) -> Flight:
+    def from_log(cls, log: SimulatedTelemetry) -> Flight:
         """The telemetry of a simulated flight, at MAVLink's float32 precision."""
         def f32(a: np.ndarray) -> np.ndarray:
             return a.astype(np.float32).astype(np.float64)

@@ -212,6 +212,7 @@ def test_ctrl_c_in_the_demo_after_its_flight_still_ends_130(tmp_path: Path, monk
     from click.testing import CliRunner
 
     import quadfdi.daemon.cli as cli
+    from quadfdi.daemon import demo
     from quadfdi.daemon.demo import DemoRun
     from quadfdi.daemon.service import DaemonStats
     from quadfdi.sim.stream import StreamResult
@@ -221,7 +222,7 @@ def test_ctrl_c_in_the_demo_after_its_flight_still_ends_130(tmp_path: Path, monk
         time.sleep(0.1)
         return DemoRun(StreamResult(600, 60.0), DaemonStats(messages=600), (tmp_path / "d.tlog",))
 
-    monkeypatch.setattr(cli, "run_demo", flown_then_ctrl_c)
+    monkeypatch.setattr(demo, "run_demo", flown_then_ctrl_c)  # the demo command imports it when run
     result = CliRunner().invoke(cli.main, ["demo", "--tlog", str(tmp_path / "d.tlog")])
     assert result.exit_code == 130, result.output
     assert result.stderr == f"demo: interrupted at t = 60.0 s after 600 packets; wrote {tmp_path / 'd.tlog'}\n"
