@@ -111,13 +111,18 @@ def test_the_alert_goes_out_even_when_the_events_sink_fails(flight: Path) -> Non
         raise OSError(28, "No space left on device")
 
     mon = Monitor(Bundle.load(), alerter=Alerter(lambda data, sysid: sent.append(data)), on_event=broken_sink)
+    assert _os_errors(mon, flight) == 1 and mon.alerter.sent["STATUSTEXT"] == 1
+
+
+def _os_errors(mon: Monitor, flight: Path) -> int:
+    """Every message of the flight through the monitor; how many raised an OSError."""
     errors = 0
     for item in TlogSource(flight):
         try:
             mon.handle(item, now=item.t_recv)
         except OSError:
             errors += 1
-    assert errors == 1 and mon.alerter.sent["STATUSTEXT"] == 1
+    return errors
 
 
 class _FailingLog(McapLog):
@@ -132,12 +137,7 @@ def test_a_failing_tick_output_is_raised_after_the_alert_and_the_event_went_out(
     events: list = []
     mon = Monitor(Bundle.load(), alerter=Alerter(lambda data, sysid: sent.append(data)), on_event=events.append,
                   log=_FailingLog(tmp_path / "r.mcap"))
-    errors = 0
-    for item in TlogSource(flight):
-        try:
-            mon.handle(item, now=item.t_recv)
-        except OSError:
-            errors += 1
+    errors = _os_errors(mon, flight)
     mon.close()
     assert errors == mon.pipeline.vehicles[1].classified > 0  # every classified tick's residual record failed
     (event,) = events
