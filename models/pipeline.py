@@ -215,11 +215,12 @@ class Pipeline:
         if msg.get_type() == "HEARTBEAT":
             state = self._heartbeat(msg)
             return NOTHING if state is None else Fed(heartbeat=state)
-        ticks = self.aligner.feed(msg)
-        if not ticks:
-            return NOTHING
-        taken = tuple(result for result in map(self.tick, ticks) if result is not None)
-        return Fed(taken) if taken else NOTHING
+        fed = NOTHING
+        for tick in self.aligner.feed(msg):  # (none, or one on an ATTITUDE)
+            taken = self.tick(tick)
+            if taken is not None:
+                fed = Fed((*fed.ticks, taken))
+        return fed
 
     def run(self, messages: Iterable[Any]) -> list[Event]:
         """Every message of a recorded flight, in order; all events."""
