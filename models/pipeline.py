@@ -3,12 +3,15 @@
     Aligner (per sysid ticks) -> ResidualGenerator (HW + kinematic residuals) -> MLP -> Decider
 
 Replay, evaluation and the live daemon all drive this class; none of them has its own copy of
-the logic. Ticks are taken at the model's rate: faster streams are decimated (their interval means of
-inputs, gyro and accelerometer averaged over the model's interval), and a vehicle whose
-ticks come slower than the model's rate, or without control inputs, gets no classification at
-all (it is reported as "model does not apply", never as a fault). Neither does a vehicle whose
-autopilot's HEARTBEAT names a type the model is not for (VEHICLE_TYPES); one that sends no
-HEARTBEAT is taken to be of the model's type.
+the logic. `feed` returns what each message produced (a FeedResult: the ticks taken with their residuals,
+class probabilities and events); the callers do their outputs (logs, alerts) from that value.
+
+Ticks are taken at the model's rate: faster streams are decimated (their interval means of inputs,
+gyro and accelerometer averaged over the model's interval), and a vehicle whose ticks come slower
+than the model's rate, or without control inputs, gets no classification at all (it is reported as
+"model does not apply", never as a fault). Neither does a vehicle whose autopilot's HEARTBEAT names
+a type the model is not for (VEHICLE_TYPES); one that sends no HEARTBEAT is taken to be of the
+model's type.
 """
 
 from __future__ import annotations
@@ -167,7 +170,7 @@ class TickResult:
 
 
 @dataclass(frozen=True, slots=True)
-class Fed:
+class FeedResult:
     """What one message produced: the ticks it made the model take (none, or one on an ATTITUDE), their
     events, and, for a HEARTBEAT of a vehicle's autopilot, that vehicle's state."""
 
@@ -181,7 +184,7 @@ class Fed:
 
 
 #: What most messages produce.
-NOTHING = Fed()
+NOTHING = FeedResult()
 
 
 class Pipeline:
@@ -210,16 +213,16 @@ class Pipeline:
         return state.applicability(self.model.rate_hz, self.aligner.inputs_message, self.aligner.altitude_message,
                                    since)
 
-    def feed(self, msg: Any) -> Fed:
+    def feed(self, msg: Any) -> FeedResult:
         """One decoded MAVLink message; what it produced (usually NOTHING)."""
         if msg.get_type() == "HEARTBEAT":
             state = self._heartbeat(msg)
-            return NOTHING if state is None else Fed(heartbeat=state)
+            return NOTHING if state is None else FeedResult(heartbeat=state)
         fed = NOTHING
         for tick in self.aligner.feed(msg):  # (none, or one on an ATTITUDE)
             taken = self.tick(tick)
             if taken is not None:
-                fed = Fed((*fed.ticks, taken))
+                fed = FeedResult((*fed.ticks, taken))
         return fed
 
     def run(self, messages: Iterable[Any]) -> list[Event]:
