@@ -537,8 +537,8 @@ def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_
     options = resolve_detector_options(options, config_path)
     source = open_source(flight)
     recorded = recorded_settings(source.metadata()) if isinstance(source, McapSource) else None
-    detector = resolve_detector(model_dir, options.pop("profile"), options, recorded)
-    for line in detector.differences(recorded or {}):
+    detector = resolve_detector(model_dir, options.pop("profile"), options, recorded, residuals_only=True)
+    for line in detector.differences(recorded or {}) + detector.notices():
         click.echo(f"replay: {line}", err=True)
     if events_path is not None:  # both outputs checked before either is created
         check_not_an_input(events_path, flight)

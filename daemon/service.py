@@ -61,8 +61,10 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
     stop = stop or threading.Event()
     notifier = notifier or Notifier()
     out, err = out or sys.stdout, err or sys.stderr
-    detector = resolve_detector(cfg.model, cfg.profile, cfg.profile_options())
+    detector = resolve_detector(cfg.model, cfg.profile, cfg.profile_options(), residuals_only=True)
     bundle = detector.bundle
+    for line in detector.notices():
+        _say(err, line)
     signer = None
     if cfg.signing_key is not None:
         signer = Signer(load_key(cfg.signing_key), cfg.state_dir or _systemd_state_dir())

@@ -46,6 +46,13 @@ class Detector:
         return {"format": SETTINGS_FORMAT, "model": self.model, "model_digest": self.bundle.digest,
                 "profile": to_dict(self.profile)}
 
+    def notices(self) -> list[str]:
+        """What a user should know before the run: a model that gives residuals only."""
+        if not self.bundle.residuals_only:
+            return []
+        return [f"{self.model} is an identified model without a classifier: residuals only, no fault can be "
+                "raised"]
+
     def differences(self, recorded: Mapping[str, Any]) -> list[str]:
         """How this detector differs from recorded settings (e.g. another model than the live run's)."""
         if recorded.get("model_digest") not in (None, self.bundle.digest):

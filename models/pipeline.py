@@ -24,6 +24,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from quadfdi.core.profile import Autopilot, VehicleProfile
+
 from .align import Aligner
 from .bundle import Bundle
 from .decision import Decider, DecisionRule, Event
@@ -42,6 +44,24 @@ _STEP_INDEX = np.array([FEATURES.index(f) for f in STEP_FEATURES], np.int64)
 VEHICLE_TYPES = frozenset({mavlink.MAV_TYPE_QUADROTOR})
 #: The IMU messages the aligner takes the specific force from (for saying which may be late).
 _IMU_MESSAGES = "HIGHRES_IMU, SCALED_IMU or RAW_IMU"
+
+
+#: The MAV_AUTOPILOT values of each profile's autopilot (this project's simulator sends GENERIC); OTHER: any.
+AUTOPILOTS = {Autopilot.QUADFDI: frozenset({mavlink.MAV_AUTOPILOT_GENERIC}),
+              Autopilot.ARDUPILOT: frozenset({mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA}),
+              Autopilot.PX4: frozenset({mavlink.MAV_AUTOPILOT_PX4}), Autopilot.OTHER: None}
+
+
+def autopilot_name(autopilot: int) -> str:
+    """MAV_AUTOPILOT's name without its prefix (`ARDUPILOTMEGA` for 3), or the number."""
+    entry = mavlink.enums["MAV_AUTOPILOT"].get(autopilot)
+    return str(autopilot) if entry is None else entry.name.removeprefix("MAV_AUTOPILOT_")
+
+
+def _model_for(autopilots: frozenset[int] | None) -> str:
+    if autopilots == AUTOPILOTS[Autopilot.QUADFDI]:
+        return "this project's simulator"
+    return " or ".join(autopilot_name(a) for a in sorted(autopilots or ()))
 
 
 def vehicle_type_name(mav_type: int) -> str:
@@ -90,7 +110,7 @@ class VehicleState:
     decider: Decider
     first_t: float | None = None
     ticks: int = 0  # ticks taken at the model rate
-    classified: int = 0  # ticks with a class decision
+    classified: int = 0  # ticks the model ran on: residuals and a class (residuals only without a classifier)
     slow: int = 0  # ticks that came after one or more missing ticks
     no_inputs: int = 0  # ticks without control inputs
     no_altitude: int = 0  # ticks without an altitude
@@ -102,6 +122,8 @@ class VehicleState:
     events: list[Event] = field(default_factory=list)
     pending: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None  # ticks skipped by decimation: sums
     mav_type: int | None = None  # MAV_TYPE of the vehicle's autopilot HEARTBEAT; None: none seen
+    autopilot: int | None = None  # MAV_AUTOPILOT of that HEARTBEAT; None: none seen
+    model_autopilots: frozenset[int] | None = None  # the MAV_AUTOPILOTs the model is for; None: any
 
     @property
     def last_t(self) -> float | None:
@@ -110,8 +132,9 @@ class VehicleState:
 
     @property
     def type_applies(self) -> bool:
-        """Whether the vehicle is of a type the model is for (or has not said what it is)."""
-        return self.mav_type is None or self.mav_type in VEHICLE_TYPES
+        """Whether the vehicle is of a type and flies an autopilot the model is for (or has not said)."""
+        return (self.mav_type is None or self.mav_type in VEHICLE_TYPES) and (
+            self.autopilot is None or self.model_autopilots is None or self.autopilot in self.model_autopilots)
 
     def tally(self) -> Tally:
         """The tick counters now (for judging over a stretch of time: the difference of two tallies)."""
@@ -123,9 +146,13 @@ class VehicleState:
         over the ticks after the tally `since` (the live view). `inputs` and `altitude` are the messages
         the aligner takes them from."""
         n = self.tally() if since is None else self.tally().minus(since)
-        if not self.type_applies:
+        if self.mav_type is not None and self.mav_type not in VEHICLE_TYPES:
             name = vehicle_type_name(self.mav_type)
             return Reason(f"vehicle type {name}", f"type {name}")
+        if not self.type_applies:
+            name = autopilot_name(self.autopilot)
+            return Reason(f"autopilot {name}: the model was made for {_model_for(self.model_autopilots)}; "
+                          "identify one from this vehicle's logs", f"autopilot {name}")
         if n.ticks == 0 and n.held == 0:
             return Reason("no ATTITUDE ticks", "no ATTITUDE")
         if n.no_inputs > 0.5 * n.ticks:
@@ -197,6 +224,8 @@ class Pipeline:
         self.model = ModelArrays.of(bundle.hw)
         self.period = 1.0 / self.model.rate_hz
         self.vehicles: dict[int, VehicleState] = {}
+        #: The autopilots the model was made for (its profile's; a model without one: this project's simulator).
+        self.autopilots = AUTOPILOTS[(bundle.profile or VehicleProfile()).autopilot]
 
     def warm_up(self) -> None:
         """Compile the residual and classifier kernels now (seconds on a fresh checkout), on a
@@ -205,7 +234,7 @@ class Pipeline:
         y, gyro, accel, u = np.array([2.0, 0, 0, 0]), np.zeros(3), np.array([0, 0, -9.81]), np.array([10.0, 0, 0, 0])
         for k in range(residuals.need + 1):
             raw = residuals.update(Tick(0, k * self.period, y, gyro, accel, u, k == 0))
-        if raw is not None:
+        if raw is not None and self.bundle.mlp is not None:
             self.bundle.mlp.predict_proba_one(self.bundle.scale(raw))
 
     def applicability(self, state: VehicleState, since: Tally | None = None) -> Reason | None:
@@ -238,7 +267,8 @@ class Pipeline:
         """The state of vehicle `sysid`, created on its first tick or HEARTBEAT."""
         state = self.vehicles.get(sysid)
         if state is None:
-            state = self.vehicles[sysid] = VehicleState(ResidualGenerator(self.model), Decider(self.rule, sysid))
+            state = self.vehicles[sysid] = VehicleState(ResidualGenerator(self.model), Decider(self.rule, sysid),
+                                                        model_autopilots=self.autopilots)
         return state
 
     def _heartbeat(self, msg: Any) -> VehicleState | None:
@@ -249,7 +279,7 @@ class Pipeline:
         if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1:
             return None
         state = self._vehicle(msg.get_srcSystem())
-        state.mav_type = msg.type
+        state.mav_type, state.autopilot = msg.type, msg.autopilot
         return state
 
     def tick(self, tick: Tick) -> TickResult | None:
@@ -286,7 +316,7 @@ class Pipeline:
             state.no_altitude += 1
         imu = math.isfinite(tick.accel[0] + tick.accel[1] + tick.accel[2])  # (np.isfinite costs 2 us a tick)
         state.no_imu += not imu
-        if tick.reset or late or not state.type_applies:  # another vehicle type: never classified
+        if tick.reset or late or not state.type_applies:  # another vehicle type or autopilot: never classified
             state.decider.reset()
             tick = Tick(tick.sysid, tick.t, tick.y, tick.gyro, tick.accel, tick.u, True)
         state.previous = tick
@@ -296,6 +326,10 @@ class Pipeline:
             state.residuals.run, raw = 0, None
         if raw is None:
             residual = proba = None
+            events = state.decider.update(tick.t, None)
+        elif self.bundle.mlp is None:  # residuals only: an identified HW model without a classifier yet
+            residual, proba = raw[:4], None
+            state.classified += 1
             events = state.decider.update(tick.t, None)
         else:
             residual = raw[:4]

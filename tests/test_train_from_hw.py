@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -9,12 +11,14 @@ from click.testing import CliRunner
 
 from conftest import scenario
 from quadfdi.daemon.cli import main
+from quadfdi.daemon.mcap_log import CLASSIFICATION_TOPIC, RESIDUALS_TOPIC, read_mcap
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.errors import ModelFileError
 from quadfdi.models.flight import Flight
 from quadfdi.models.identify import identify_flights
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import QUICK_REFERENCES
+from quadfdi.sim.stream import write_tlog
 
 
 @pytest.fixture(scope="module")
@@ -29,8 +33,24 @@ def test_an_identify_folder_used_as_a_model_names_the_command_that_completes_it(
     with pytest.raises(ModelFileError, match=r"from `quadfdi identify`, not yet a detector .*"
                                              rf"`quadfdi train --hw {identified} --out MODEL`"):
         Bundle.load(identified)
-    result = CliRunner().invoke(main, ["replay", str(identified / "hw.npz"), "--model", str(identified)])
+    result = CliRunner().invoke(main, ["evaluate", "--suite", "quick", "--model", str(identified)])
     assert result.exit_code == 2 and "not yet a detector" in result.stderr and "Traceback" not in result.output
+
+
+def test_replay_with_an_identify_folder_gives_residuals_and_no_classes(identified: Path, tmp_path: Path) -> None:
+    """Before a classifier is trained for a vehicle, its identified model already runs: residuals, no faults."""
+    tlog = tmp_path / "flight.tlog"
+    write_tlog(simulate(scenario(duration_s=60, seed=5)), tlog)
+    mcap = tmp_path / "run.mcap"
+    result = CliRunner().invoke(main, ["replay", str(tlog), "--model", str(identified), "--events", str(tmp_path / "e"),
+                                       "--mcap", str(mcap), "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)["vehicles"]["1"]
+    assert summary["classified"] >= 0.85 * summary["ticks"] and summary["events"] == []  # (after the warm-up)
+    assert summary["not_applicable"] is None
+    assert "residuals only, no fault can be raised" in result.stderr
+    topics = Counter(channel.topic for channel, _ in read_mcap(mcap))
+    assert topics[RESIDUALS_TOPIC] == summary["classified"] and topics[CLASSIFICATION_TOPIC] == 0
 
 
 @pytest.mark.slow

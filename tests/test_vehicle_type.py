@@ -96,3 +96,22 @@ def test_the_real_ardusub_dive_is_a_submarine(tmp_path: Path) -> None:
     reasons = [r["reason"] for topic, r in records if topic == "/fdi/state"]
     # the first tick comes before the autopilot's first HEARTBEAT: until that, the vehicle is judged on its data
     assert reasons[0].startswith("no control inputs") and set(reasons[1:]) == {"vehicle type SUBMARINE"}
+
+
+def _as_autopilot(autopilot: int):
+    return lambda t, msg: (heartbeat(msg.type, autopilot),) if msg.get_type() == "HEARTBEAT" else (msg,)
+
+
+def test_a_vehicle_on_another_autopilot_than_the_models_is_not_classified(flight: FlightLog, tmp_path: Path) -> None:
+    """The default model was made from this project's simulator (HEARTBEAT autopilot GENERIC): the very same
+    flight sent as an ArduPilot vehicle is not classified, so the simulator's model cannot raise false faults on
+    an ArduPilot copter whose telemetry happens to fit its messages."""
+    path = write(messages(flight, _as_autopilot(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)), tmp_path / "ap.tlog")
+    result, summary = _replay_cli(path, tmp_path)
+    assert summary["faults_found"] == [] and summary["vehicles"]["1"]["classified"] == 0
+    assert summary["vehicles"]["1"]["not_applicable"].startswith(
+        "autopilot ARDUPILOTMEGA: the model was made for this project's simulator")
+    alerts = [json.loads(m.data)["message"] for c, m in read_mcap(tmp_path / "r.mcap") if c.topic == "/fdi/alerts"]
+    assert alerts == ["FDI: not monitoring sys 1: autopilot ARDUPILOTMEGA"]
+    generic = write(messages(flight, _as_autopilot(mavlink.MAV_AUTOPILOT_GENERIC)), tmp_path / "generic.tlog")
+    assert [f["fault"] for f in _replay_cli(generic, tmp_path)[1]["faults_found"]] == ["roll"]
