@@ -307,53 +307,72 @@ def demo(speed: float, duration: float, port: int, tlog: Path, mcap: Path) -> No
 @main.command()
 @click.argument("data", nargs=-1, type=click.Path(path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="Folder for the model (hw.npz) and the report (identify.json); created if needed.")
+              help="Folder for the model (hw.npz), the report (identify.json) and the vehicle profile "
+                   "(profile.json); created if needed.")
 @click.option("--json", "as_json", is_flag=True, help="Print only the JSON report on stdout.")
 @click.option("--sim-paper", is_flag=True,
               help="Identify from the paper's protocol on the simulator instead of DATA "
                    "(600 s paper reference at 10 Hz, calm, no noise; halves for estimation and validation).")
+@click.option("--profile", "profile_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="The vehicle profile (TOML or JSON) to read DATA with; default: the one the logs propose.")
 @click.option("--max-nfev", type=click.IntRange(min=0), default=60, show_default=True,
               help="Simulation-error evaluations per parameter (0: equation-error fit only).")
-def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bool, max_nfev: int) -> None:
+def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bool, profile_path: Path | None,
+             max_nfev: int) -> None:
     """Identify the Hammerstein-Wiener model from fault-free flights (tlog or MCAP files) or with
     --sim-paper, and report the %Fit beside the paper's Table 1.
 
-    The first half of each flight estimates the model, the second half validates it. Data that
-    cannot identify a model (too short, too slow, no control inputs at the tick rate) is refused.
+    Each log is read with the vehicle profile (--profile, else the one its HEARTBEAT and parameters
+    propose; this project's simulator's logs need none), decimated to 10 Hz, and cut to the ticks under
+    thrust (the collective thrust above 2.5 % of full for 2 s; on the ground the model does not apply).
+    Split: one log: the first half of each flight estimates, the second validates; two logs: the second
+    validates; more: every third log (the 3rd, 6th, ... in the order given) validates, the others
+    estimate. Each output keeps the fit (equation-error or simulation-error) whose 0.3 s-ahead residual
+    is smaller on the estimation flights. Data that cannot identify a model (too short, too slow, no
+    control inputs at the tick rate) is refused.
 
     \b
     Examples:
       quadfdi identify --sim-paper --out model/
       quadfdi identify flight1.tlog flight2.mcap --out model/ --json
+      quadfdi identify h*.tlog --profile copter.toml --out model/
     """
     import numpy as np
 
+    from quadfdi.core.profile import load
     from quadfdi.models.errors import DataError
-    from quadfdi.models.identify import identify_flights, identify_sim_paper
+    from quadfdi.models.identify import identify_logs, identify_sim_paper
 
-    from .sources import controlled_flights
+    from .sources import controlled_flights, logs_profile
 
     if bool(data) == sim_paper:
         raise click.UsageError("give DATA files or --sim-paper (one of the two)")
+    if sim_paper and profile_path is not None:
+        raise click.UsageError("--profile reads DATA: --sim-paper flies this project's simulator")
     check_folder_writable(out_dir)  # before the work, not after it
     progress = _progress("identify")
     if sim_paper:
         report = identify_sim_paper(max_nfev=max_nfev, progress=progress)
     else:
-        flights = []
+        profile = load(profile_path) if profile_path is not None else logs_profile(data)  # the survey's seam
+        progress(f"profile: {'guessed per log (this project simulator)' if profile is None else profile.autopilot}"
+                 + ("" if profile is None else f", {profile.frame}, inputs {profile.inputs_message}, "
+                    f"altitude {profile.altitude_message}"))
+        logs = []
         for path in data:
             progress(f"reading {path}")
-            for sysid, flight in controlled_flights(path, on_damage=lambda note: progress(note.message)).items():
+            flights = controlled_flights(path, on_damage=lambda note: progress(note.message), profile=profile)
+            for sysid, flight in flights.items():
                 span = float(np.sum(np.diff(flight.t)[~flight.reset[1:]])) if flight.n > 1 else 0.0
                 progress(f"{path}: sysid {sysid}: {flight.n} ticks, {span:.1f} s at {flight.rate_hz:.1f} Hz")
-                flights.append(flight)
+            logs.append((str(path), list(flights.values())))
         try:
-            report = identify_flights(flights, max_nfev=max_nfev, progress=progress)
+            report = identify_logs(logs, profile=profile, max_nfev=max_nfev, progress=progress)
         except DataError as exc:
             where = str(data[0]) if len(data) == 1 else f"the {len(data)} files together"
             raise DataError(f"{where}: {exc}") from None
     model_path, report_path = report.save(out_dir)
-    progress(f"wrote {model_path} and {report_path} ({report.seconds:.1f} s)")
+    progress(f"wrote {model_path}, {report_path} and the profile ({report.seconds:.1f} s)")
     progress(f"{out_dir} holds the Hammerstein-Wiener model, not yet a detector: `quadfdi train --hw {out_dir} "
              "--out MODEL` trains the classifier on it (with this project's simulated flights)")
     click.echo(report.to_json() if as_json else report.table())

@@ -15,8 +15,10 @@ in their latest reading: a file cut short, bytes or chunks skipped.
 
 `open_source(path)` picks the reader by content (MCAP magic, else a tlog whose first records decode,
 else a scenario .json) and refuses anything else with a DataError that names the file. `flights_from_source` aligns a
-source into one Flight per vehicle; `controlled_flights` does so for identification, choosing the
-input and altitude messages each vehicle actually sends and refusing a file without control inputs.
+source into one Flight per vehicle; `controlled_flights` does so for identification, with a vehicle
+profile (or, for this project's simulator's logs, choosing the input and altitude messages each vehicle
+actually sends) and refusing a file without control inputs. `logs_profile` is the profile a log's own
+messages propose (a stand-in for the survey of its HEARTBEAT and PARAM_VALUEs).
 """
 
 from __future__ import annotations
@@ -32,7 +34,14 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quadfdi.core.errors import unreadable
-from quadfdi.core.profile import AltitudeSource, InputSource, VehicleProfile
+from quadfdi.core.profile import (
+    ARDUPILOT_QUAD_TYPES,
+    AltitudeSource,
+    Autopilot,
+    InputSource,
+    ThrustCurve,
+    VehicleProfile,
+)
 from quadfdi.models.align import Aligner
 from quadfdi.models.errors import DataError
 from quadfdi.models.flight import Flight
@@ -365,14 +374,16 @@ _INPUT_MESSAGES = {InputSource.ACTUATOR_CONTROL_TARGET: "ACTUATOR_CONTROL_TARGET
                    InputSource.SERVO_OUTPUT_RAW: "SERVO_OUTPUT_RAW"}
 
 
-def controlled_flights(path: str | Path, on_damage: OnDamage | None = None) -> dict[int, Flight]:
+def controlled_flights(path: str | Path, on_damage: OnDamage | None = None,
+                       profile: VehicleProfile | None = None) -> dict[int, Flight]:
     """The flights of a file's vehicles that send control inputs at the tick rate, for identification.
 
-    Inputs are ACTUATOR_CONTROL_TARGET where a vehicle sends them at the tick rate, else SERVO_OUTPUT_RAW
-    (through the simulator's mixer); the altitude is the message present in most ticks (ties in the order
-    ALTITUDE, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, VFR_HUD). Ticks before the first and after the
-    last complete one are cut off. `on_damage` is told the file's Damage notes once it has been read.
-    DataError naming the file when no vehicle qualifies."""
+    With a `profile` the file is read the way it says (its input and altitude messages). Without one (this
+    project's simulator's logs): inputs are ACTUATOR_CONTROL_TARGET where a vehicle sends them at the tick
+    rate, else SERVO_OUTPUT_RAW (through the simulator's mixer); the altitude is the message present in most
+    ticks (ties in the order ALTITUDE, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, VFR_HUD). Ticks before the
+    first and after the last complete one are cut off. `on_damage` is told the file's Damage notes once it
+    has been read. DataError naming the file when no vehicle qualifies."""
     path = Path(path)
     reader = open_source(path)
     source = MemorySource(reader, name=str(path))
@@ -380,8 +391,11 @@ def controlled_flights(path: str | Path, on_damage: OnDamage | None = None) -> d
         on_damage(note)
     if not source.messages:
         raise DataError(f"{path}: no MAVLink messages could be decoded")
-    aligners = {(inp, alt): Aligner(VehicleProfile(altitude=alt, inputs=inp)) for inp in InputSource
-                for alt in AltitudeSource}
+    if profile is None:
+        aligners = {(inp, alt): Aligner(VehicleProfile(altitude=alt, inputs=inp)) for inp in InputSource
+                    for alt in AltitudeSource}
+    else:
+        aligners = {(profile.inputs, profile.altitude): Aligner(profile)}
     flights = {key: flights_from_source(source, aligner) for key, aligner in aligners.items()}
     vehicles = sorted({sysid for per in flights.values() for sysid in per})
     if not vehicles:
@@ -392,23 +406,27 @@ def controlled_flights(path: str | Path, on_damage: OnDamage | None = None) -> d
         inputs = _inputs_at_tick_rate(aligners, flights, sysid, seen)
         if inputs is None:
             continue
-        best = max(AltitudeSource, key=lambda alt: (_finite(flights[inputs, alt][sysid].y[:, 0]), -list(
+        altitudes = [alt for inp, alt in flights if inp is inputs]
+        best = max(altitudes, key=lambda alt: (_finite(flights[inputs, alt][sysid].y[:, 0]), -list(
             AltitudeSource).index(alt)))
         chosen[sysid] = _trim(flights[inputs, best][sysid])
     if not chosen:
-        raise DataError(f"{path}: no vehicle with control inputs (ACTUATOR_CONTROL_TARGET/SERVO_OUTPUT_RAW) "
-                        f"at the tick rate: {'; '.join(seen)}")
+        wanted = "/".join(_INPUT_MESSAGES[inp] for inp in ({inp for inp, _ in aligners}))
+        raise DataError(f"{path}: no vehicle with control inputs ({wanted}) at the tick rate: {'; '.join(seen)}")
     return chosen
 
 
 def _inputs_at_tick_rate(aligners: dict, flights: dict, sysid: int, seen: list[str]) -> InputSource | None:
-    """The input message this vehicle sends at the tick rate, noting what it does send in `seen`."""
-    alt = AltitudeSource.ALTITUDE
-    flight = flights[InputSource.ACTUATOR_CONTROL_TARGET, alt].get(sysid)
-    tick_hz = _tick_rate(flight)
+    """The input message this vehicle sends at the tick rate (of those the aligners read), noting what it
+    does send in `seen`."""
+    keys = {}
+    for inp, alt in aligners:
+        keys.setdefault(inp, (inp, alt))
+    tick_hz = _tick_rate(next((flights[key].get(sysid) for key in keys.values() if sysid in flights[key]), None))
     rates = []
-    for inp in InputSource:
-        stats = aligners[inp, alt].stats(sysid) if sysid in aligners[inp, alt].vehicles() else None
+    for inp in sorted(keys, key=list(InputSource).index):
+        aligner = aligners[keys[inp]]
+        stats = aligner.stats(sysid) if sysid in aligner.vehicles() else None
         hz = stats.input_rate_hz if stats is not None and stats.has_inputs else 0.0
         hz = 0.0 if math.isnan(hz) else hz
         if tick_hz > 0 and hz >= INPUT_RATE_FRACTION * tick_hz:
@@ -435,3 +453,37 @@ def _trim(flight: Flight) -> Flight:
     """Cut the ticks before the first and after the last one with every output and input."""
     ok = np.flatnonzero(np.all(np.isfinite(flight.y), axis=1) & np.all(np.isfinite(flight.u), axis=1))
     return flight.slice(int(ok[0]), int(ok[-1]) + 1) if ok.size else flight.slice(0, 0)
+
+
+#: The autopilot HEARTBEAT's MAV_AUTOPILOT values a log's profile can be proposed for.
+_ARDUPILOT = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+
+def logs_profile(paths: Iterable[str | Path]) -> VehicleProfile | None:
+    """The vehicle profile the first log's messages propose, or None for this project's simulator (whose
+    logs controlled_flights reads by guessing). Stand-in until the survey of HEARTBEAT and PARAM_VALUEs
+    (daemon.survey) lands: an ArduPilot QUAD/PLUS with its default thrust curve (MOT_PWM 1000-2000,
+    MOT_SPIN_MIN 0.15, MOT_SPIN_MAX 0.95, MOT_THST_EXPO 0.65), inputs from SERVO_OUTPUT_RAW in units of one
+    motor's full thrust, altitude from the barometer (HIGHRES_IMU.pressure_alt)."""
+    path = next(iter(paths))
+    autopilot, params = None, {}
+    for item in open_source(path):
+        msg = item.msg
+        kind = msg.get_type()
+        if kind == "HEARTBEAT" and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
+            autopilot = msg.autopilot
+        elif kind == "PARAM_VALUE" and msg.param_id in ("FRAME_CLASS", "FRAME_TYPE"):
+            params[msg.param_id] = int(msg.param_value)
+        if autopilot is not None and len(params) == 2:
+            break
+    if autopilot != _ARDUPILOT:
+        return None
+    frame = ARDUPILOT_QUAD_TYPES.get(params.get("FRAME_TYPE", -1)) if params.get("FRAME_CLASS") == 1 else None
+    if frame is None:
+        found = (f"FRAME_CLASS {params['FRAME_CLASS']} and FRAME_TYPE {params['FRAME_TYPE']}, not a QUAD plus, x or h"
+                 if len(params) == 2 else "no FRAME_CLASS and FRAME_TYPE parameters in the log")
+        raise DataError(f"{path}: an ArduPilot vehicle with {found}: its frame is unknown; give the vehicle's "
+                        "profile with --profile")
+    return VehicleProfile.of_frame(frame, autopilot=Autopilot.ARDUPILOT, inputs=InputSource.SERVO_OUTPUT_RAW,
+                                   altitude=AltitudeSource.HIGHRES_IMU,
+                                   thrust=ThrustCurve(1000.0, 2000.0, 0.15, 0.95, 0.65, 1.0), arm_m=1.0, yaw_m=1.0)

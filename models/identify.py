@@ -6,7 +6,11 @@ Free-run %Fit is the paper's figure (Table 1). Two figures the paper does not gi
 %Fit of the shortest-horizon prediction (W s ahead) that the residuals use, and the RMS of those
 residuals on a noisy, windy, fault-free flight (what a fault must stand out from).
 
-`identify_flights` runs the same protocol on recorded flights.
+`identify_logs` runs it on recorded logs: each log's flights are decimated to the model rate as the
+detection pipeline decimates them, cut to the stretches the model can describe (the vehicle under
+thrust: `modelled`), and split by whole logs (`validation_logs`: every third log validates); one log
+alone is split in halves. Each output keeps the equation-error or the simulation-error fit, whichever
+predicts its shortest-horizon residual better on the estimation flights (`_choose_blocks`).
 """
 
 from __future__ import annotations
@@ -15,13 +19,14 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from quadfdi.core.names import OUTPUTS
+from quadfdi.core.profile import VehicleProfile, save
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
 
@@ -42,7 +47,21 @@ NOISY_VALIDATION = {
     "noise_std": {"z": 0.01, "roll": 0.003, "pitch": 0.003, "yaw": 0.003},
     "wind": {"force_std_n": 0.2, "torque_std_nm": 0.002, "corr_time_s": 2.0},
 }
-MODEL_FILE, REPORT_FILE = "hw.npz", "identify.json"
+MODEL_FILE, REPORT_FILE, PROFILE_FILE = "hw.npz", "identify.json", "profile.json"
+#: The rate recorded flights are identified at (the committed model's): faster streams are decimated to it.
+RATE_HZ = 10.0
+#: A tick is modelled when the collective thrust has been above this fraction of the motors' full thrust
+#: for the last SETTLE_S: on the ground (disarmed, or armed at spin-arm below spin-min, or landed at ground
+#: idle) the thrust is near 0 and ground contact, not the model, holds the vehicle; in the first seconds of
+#: a spool-up the vehicle is still on the ground with the attitude controller pushing against it.
+THRUST_ON_FRACTION = 0.025
+SETTLE_S = 2.0
+#: The split of several logs: the log at position i (0-based, in the order given) validates when
+#: i % VALIDATE_EVERY == VALIDATE_EVERY - 1 (the 3rd, 6th, ...); with two logs the second validates.
+VALIDATE_EVERY = 3
+SPLIT_RULE = ("one log: the first half of each flight estimates, the second validates; two logs: the first "
+              "estimates, the second validates; more: every third log (the 3rd, 6th, ... as given) validates, "
+              "the others estimate")
 #: Free-run validation fits below this (%) get a line saying what they mean.
 FREE_RUN_NOTE_PERCENT = 50.0
 
@@ -64,15 +83,23 @@ class IdentifyReport:
     horizon_s: float
     seconds: float
     model: HammersteinWiener
+    fit_kind: dict[str, str] = field(default_factory=dict)  # per output: which fit was kept
+    split: dict[str, Any] = field(default_factory=dict)  # the split rule and the logs on each side
+    ticks: list[dict[str, Any]] = field(default_factory=list)  # per log: ticks at the model rate, modelled
+    profile: VehicleProfile = field(default_factory=VehicleProfile)
 
     def to_dict(self) -> dict[str, Any]:
-        """The report's JSON object (the model is saved beside it, not in it)."""
+        """The report's JSON object (the model and the profile are saved beside it, not in it)."""
         return {
             "fit": {"estimation": dict(self.fit_estimation), "validation": dict(self.fit_validation)},
             "fit_horizon": {"validation": dict(self.fit_horizon_validation)},
             "residual_rms": dict(self.residual_rms),
             "horizon_s": self.horizon_s,
             "seconds": self.seconds,
+            "rate_hz": self.model.rate_hz,
+            "fit_kind": dict(self.fit_kind),
+            "split": dict(self.split),
+            "ticks": list(self.ticks),
         }
 
     def to_json(self, indent: int | None = 2) -> str:
@@ -107,7 +134,8 @@ class IdentifyReport:
         return "\n".join(lines)
 
     def save(self, out_dir: str | Path) -> tuple[Path, Path]:
-        """Write hw.npz (the model) and identify.json (this report) into out_dir (created if needed)."""
+        """Write hw.npz (the model), identify.json (this report) and profile.json (the vehicle profile the
+        flights were read with) into out_dir (created if needed)."""
         out = Path(out_dir)
         try:
             out.mkdir(parents=True, exist_ok=True)
@@ -117,6 +145,7 @@ class IdentifyReport:
         try:
             self.model.save(model_path)
             report_path.write_text(self.to_json() + "\n", encoding="utf-8")
+            save(self.profile, out / PROFILE_FILE)
         except OSError as exc:
             raise DataError(f"{out}: cannot write the model and report: {exc.strerror or exc}") from None
         return model_path, report_path
@@ -157,19 +186,41 @@ def split_half(flights: list[Flight]) -> tuple[list[Flight], list[Flight]]:
     return est, val
 
 
+def _choose_blocks(est: list[Flight], max_nfev: int) -> tuple[HammersteinWiener, dict[str, str]]:
+    """For recorded flights: fit the equation-error start and (max_nfev > 0) the simulation-error refinement,
+    and keep per output the block whose shortest-horizon residual RMS on the estimation flights is lower. The refinement
+    fits the free run, which in a closed loop (an autopilot holding the attitude) can leave a block that
+    predicts 0.3 s ahead worse than its start, or is unstable; detection uses the 0.3 s prediction."""
+    start = HammersteinWiener(max_nfev=0).fit(est)
+    if max_nfev == 0:
+        return start, dict.fromkeys(OUTPUTS, "equation-error")
+    refined = HammersteinWiener(max_nfev=max_nfev).fit(est)
+    rms_start, rms_refined = residual_rms(start, est), residual_rms(refined, est)
+    kinds = {name: "simulation-error" if rms_refined[name] <= rms_start[name] else "equation-error"
+             for name in OUTPUTS}
+    blocks = [(refined if kinds[name] == "simulation-error" else start).blocks[j] for j, name in enumerate(OUTPUTS)]
+    return HammersteinWiener(max_nfev=max_nfev, blocks=blocks, rate_hz=refined.rate_hz), kinds
+
+
 def _run(est: list[Flight], val: list[Flight], noisy: list[Flight] | None, max_nfev: int,
-         progress: Progress | None, started: float) -> IdentifyReport:
+         progress: Progress | None, started: float, choose: bool = False) -> IdentifyReport:
+    """Fit (the paper's simulation-error fit, or with `choose` the better block per output: `_choose_blocks`)
+    and measure the fits on `est` and `val` and the residual RMS on `noisy` (else `val`)."""
     say = progress or (lambda _msg: None)
     n_est = sum(f.n for f in est)
     say(f"fitting Hammerstein-Wiener model on {n_est} ticks (max_nfev={max_nfev})")
-    model = HammersteinWiener(max_nfev=max_nfev).fit(est)
+    if choose:
+        model, kinds = _choose_blocks(est, max_nfev)
+    else:
+        model = HammersteinWiener(max_nfev=max_nfev).fit(est)
+        kinds = dict.fromkeys(OUTPUTS, "simulation-error" if max_nfev else "equation-error")
     say("free-run %Fit on estimation and validation")
     fit_est, fit_val = free_run_fit(model, est), free_run_fit(model, val)
     say(f"{HORIZON_S:g} s horizon %Fit on validation")
     fit_h = horizon_fit(model, val)
     say(f"residual RMS on {'the noisy, windy validation flight' if noisy is not None else 'validation'}")
     rms = residual_rms(model, noisy if noisy is not None else val)
-    return IdentifyReport(fit_est, fit_val, fit_h, rms, HORIZON_S, time.monotonic() - started, model)
+    return IdentifyReport(fit_est, fit_val, fit_h, rms, HORIZON_S, time.monotonic() - started, model, kinds)
 
 
 def identify_sim_paper(max_nfev: int = 60, duration_s: float = PAPER_DURATION_S,
@@ -184,19 +235,111 @@ def identify_sim_paper(max_nfev: int = 60, duration_s: float = PAPER_DURATION_S,
     say(f"simulating {duration_s:g} s of the sines reference with noise and wind (fault-free)")
     noisy = Flight.from_log(simulate(Scenario.from_dict({"duration_s": duration_s, **NOISY_VALIDATION})))
     half = clean.n // 2
-    return _run([clean.slice(0, half)], [clean.slice(half, clean.n)], [noisy], max_nfev, progress, started)
+    report = _run([clean.slice(0, half)], [clean.slice(half, clean.n)], [noisy], max_nfev, progress, started)
+    report.split = {"rule": "the paper's: the first half of the calm flight estimates, the second validates; "
+                            "residual RMS on a noisy, windy flight", "estimation": ["paper[:half]"],
+                    "validation": ["paper[half:]"]}
+    return report
+
+
+def decimate(flight: Flight, rate_hz: float) -> Flight:
+    """The flight at `rate_hz` as the detection pipeline takes it (models.pipeline, Pipeline.tick): a tick
+    is taken once 0.9 periods have passed since the last one taken (and at every reset), and carries the
+    means of the inputs, gyro and accelerometer over the ticks since then; a slower flight is unchanged."""
+    if flight.n < 2 or flight.rate_hz < 1.1 * rate_hz:
+        return flight
+    taken, bounds, last, first = [], [], math.nan, 0
+    for k in range(flight.n):
+        if flight.reset[k]:
+            last, first = math.nan, k
+        elif flight.t[k] - last < 0.9 / rate_hz:
+            continue
+        taken.append(k)
+        bounds.append((first, k + 1))
+        last, first = flight.t[k], k + 1
+
+    def means(a: np.ndarray) -> np.ndarray:
+        return np.array([a[lo:hi].mean(axis=0) for lo, hi in bounds])
+
+    keep = np.array(taken)
+    return Flight(flight.t[keep], flight.y[keep], means(flight.gyro), means(flight.accel), means(flight.u),
+                  flight.reset[keep])
+
+
+def modelled(flight: Flight, full_thrust: float) -> np.ndarray:
+    """Per tick, whether the model describes it, from telemetry alone: the collective thrust u_z is above
+    THRUST_ON_FRACTION of `full_thrust` (all motors at full) and, if it was below that earlier in the
+    flight, came back above it at least SETTLE_S ago (a flight that starts under thrust starts in the air)."""
+    on = np.isfinite(flight.u[:, 0]) & (flight.u[:, 0] > THRUST_ON_FRACTION * full_thrust)
+    came_on = np.full(flight.n, -np.inf)  # per tick, when the thrust last came on
+    last = -math.inf
+    for k in range(1, flight.n):
+        if on[k] and not on[k - 1]:
+            last = flight.t[k]
+        came_on[k] = last
+    return on & (flight.t - came_on >= SETTLE_S)
+
+
+def modelled_stretches(flight: Flight, full_thrust: float) -> list[Flight]:
+    """The flight's stretches of modelled ticks with every output, input and IMU value, each its own flight."""
+    ok = (modelled(flight, full_thrust) & np.all(np.isfinite(flight.y), axis=1)
+          & np.all(np.isfinite(flight.u), axis=1) & np.all(np.isfinite(flight.accel), axis=1))
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    return [flight.slice(lo, hi) for lo, hi in zip(edges[::2], edges[1::2], strict=True) if hi - lo >= 3]
+
+
+def validation_logs(n: int) -> list[bool]:
+    """Per log, whether it validates (SPLIT_RULE); with one log, none does (its flights are halved)."""
+    if n == 2:
+        return [False, True]
+    return [i % VALIDATE_EVERY == VALIDATE_EVERY - 1 for i in range(n)]
+
+
+def identify_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfile | None = None,
+                  rate_hz: float = RATE_HZ, max_nfev: int = 60, progress: Progress | None = None) -> IdentifyReport:
+    """Identify from recorded fault-free logs, each (name, its vehicles' flights): decimated to `rate_hz`,
+    cut to the modelled stretches, split by whole logs (SPLIT_RULE); the fits and the residual RMS are
+    measured on the validation logs' modelled stretches. `profile` is what the logs were read with
+    (its motors' full thrust sets the thrust gate) and goes into the model directory."""
+    started = time.monotonic()
+    profile = profile or VehicleProfile()
+    full_thrust = len(profile.motors) * profile.thrust.max_n
+    say = progress or (lambda _msg: None)
+    if not logs:
+        raise DataError("no flights to identify from")
+    parts, ticks = [], []
+    for name, flights in logs:
+        flights = [decimate(f, rate_hz) for f in flights]
+        stretches = [s for f in flights for s in modelled_stretches(f, full_thrust)]
+        total, kept = sum(f.n for f in flights), sum(s.n for s in stretches)
+        ticks.append({"log": name, "ticks": total, "modelled": kept,
+                      "fraction": round(kept / total, 4) if total else 0.0})
+        say(f"{name}: {kept} of {total} ticks at {rate_hz:g} Hz modelled (under thrust)")
+        parts.append(stretches)
+    if len(logs) == 1:
+        est, val = split_half(parts[0])
+        names_est = names_val = [logs[0][0]]
+    else:
+        side = validation_logs(len(logs))
+        est = [f for p, v in zip(parts, side, strict=True) if not v for f in p]
+        val = [f for p, v in zip(parts, side, strict=True) if v for f in p]
+        names_est = [n for (n, _), v in zip(logs, side, strict=True) if not v]
+        names_val = [n for (n, _), v in zip(logs, side, strict=True) if v]
+    est, val = _one_clock(est), _one_clock(val)
+    for what, part in (("estimation", est), ("validation", val)):
+        try:
+            check_identifiable(Flight.concat(part))
+        except DataError as exc:
+            raise DataError(f"{what} flights: {exc}") from None
+    report = _run(est, val, None, max_nfev, progress, started, choose=True)
+    report.split = {"rule": SPLIT_RULE, "estimation": names_est, "validation": names_val}
+    report.ticks, report.profile = ticks, profile
+    return report
 
 
 def identify_flights(flights: list[Flight], max_nfev: int = 60, progress: Progress | None = None) -> IdentifyReport:
-    """The same protocol on recorded fault-free flights: the first half of each to estimation, the
-    second to validation; the residual RMS is measured on the validation halves."""
-    started = time.monotonic()
-    if not flights:
-        raise DataError("no flights to identify from")
-    est, val = (_one_clock(part) for part in split_half(flights))
-    check_identifiable(Flight.concat(est))
-    check_identifiable(Flight.concat(val))
-    return _run(est, val, None, max_nfev, progress, started)
+    """`identify_logs` on one log's flights: the first half of each estimates, the second validates."""
+    return identify_logs([("flights", flights)], max_nfev=max_nfev, progress=progress)
 
 
 def _one_clock(flights: list[Flight]) -> list[Flight]:

@@ -30,7 +30,7 @@ from quadfdi.sim.telemetry import flight_packets
 
 REAL_LOGS = Path(__file__).resolve().parents[1].parent / "shared" / "reallogs"
 OUTPUTS = ("z", "roll", "pitch", "yaw")
-SCHEMA = {"fit", "fit_horizon", "residual_rms", "horizon_s", "seconds"}
+SCHEMA = {"fit", "fit_horizon", "residual_rms", "horizon_s", "seconds", "rate_hz", "fit_kind", "split", "ticks"}
 
 
 def run(*args: str):
@@ -201,4 +201,4 @@ def _real_logs() -> list[Path]:
 @pytest.mark.parametrize("path", _real_logs(), ids=lambda p: p.name)
 def test_identify_refuses_each_real_log(path: Path, tmp_path: Path) -> None:
     line = assert_refused(run("identify", str(path), "--out", str(tmp_path / "m")), path.name)
-    assert any(s in line for s in ("at the tick rate", "Hz: the model needs at least")), line
+    assert any(s in line for s in ("at the tick rate", "Hz: the model needs at least", "its frame is unknown")), line
