@@ -355,9 +355,9 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
         report = identify_sim_paper(max_nfev=max_nfev, progress=progress)
     else:
         profile = load(profile_path) if profile_path is not None else logs_profile(data)  # the survey's seam
-        progress(f"profile: {'guessed per log (this project simulator)' if profile is None else profile.autopilot}"
-                 + ("" if profile is None else f", {profile.frame}, inputs {profile.inputs_message}, "
-                    f"altitude {profile.altitude_message}"))
+        progress("profile: guessed per log (this project's simulator)" if profile is None else
+                 f"profile: {profile.autopilot}, {profile.frame}, inputs {profile.inputs_message}, "
+                 f"altitude {profile.altitude_message}")
         logs = []
         for path in data:
             progress(f"reading {path}")
