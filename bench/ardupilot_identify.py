@@ -12,7 +12,8 @@ Reproduces the tables of docs/RESULTS.md ("ArduPilot: identification"):
    |residual| on the healthy validation flights' modelled ticks): the peak ratio within 30 s after onset,
    and the share of those ticks above the healthy p99.9. The source is chosen on f12, f14, f19 (noise,
    glitch, drift) and reported on f13, f18, f21, f24 (noise, glitch, freeze, drift).
-3. Per log (healthy and faults), the share of ticks at 10 Hz that the thrust gate leaves modelled.
+3. Per log (healthy and faults), the share of ticks at 10 Hz that the thrust gate leaves modelled, and its
+   modelled seconds beside the airborne seconds of the truth file (for comparison only).
 
     python bench/ardupilot_identify.py [--logs ../shared/sitl-logs] [--json OUT.json] [--plot docs/img]
 """
@@ -34,6 +35,7 @@ from quadfdi.models.flight import Flight
 from quadfdi.models.hammerstein_wiener import HammersteinWiener
 from quadfdi.models.identify import RATE_HZ, decimate, identify_logs, identify_sim_paper, modelled, validation_logs
 from quadfdi.models.residuals import FEATURES, ModelArrays, flight_features
+from quadfdi.models.thrust_gate import full_thrust
 
 ALTITUDES = (AltitudeSource.HIGHRES_IMU, AltitudeSource.SCALED_PRESSURE, AltitudeSource.GLOBAL_POSITION_INT)
 CHOOSE, REPORT = ("f12", "f14", "f19"), ("f13", "f18", "f21", "f24")
@@ -51,11 +53,11 @@ def _flight(path: Path, profile) -> Flight:
     return decimate(flight, RATE_HZ)
 
 
-def _z_residuals(model: HammersteinWiener, flight: Flight, full_thrust: float) -> tuple[np.ndarray, np.ndarray]:
+def _z_residuals(model: HammersteinWiener, flight: Flight, full: float) -> tuple[np.ndarray, np.ndarray]:
     """(N, 2) z residuals (Z_FEATURES) of a flight, NaN where not modelled, and the modelled mask."""
     feats = flight_features(ModelArrays.of(model), flight)
     res = feats[:, [FEATURES.index(f) for f in Z_FEATURES]]
-    gate = modelled(flight, full_thrust)
+    gate = modelled(flight, full)
     res[~gate] = np.nan
     return res, gate
 
@@ -71,7 +73,7 @@ def main() -> None:
     truth = {p.stem: json.loads(p.with_suffix(".truth.json").read_text())["fault"] for p in faults}
     z_faults = [p for p in faults if truth[p.stem]["class"] == "z"]
     base = logs_profile(healthy)
-    full_thrust = len(base.motors) * base.thrust.max_n
+    full = full_thrust(base)
     result: dict = {"validation_logs": [p.stem for p, v in zip(healthy, validation_logs(len(healthy)), strict=True)
                                         if v]}
 
@@ -90,7 +92,7 @@ def main() -> None:
                                           "fit_horizon": report.fit_horizon_validation, "fit_kind": report.fit_kind,
                                           "ticks": report.ticks}
         val = [p for p in healthy if p.stem in result["validation_logs"]]
-        res = np.vstack([_z_residuals(report.model, flights[p], full_thrust)[0] for p in val])
+        res = np.vstack([_z_residuals(report.model, flights[p], full)[0] for p in val])
         spread[alt] = np.nanpercentile(np.abs(res), 99.9, axis=0)
 
     result["z_faults"] = {}
@@ -103,7 +105,7 @@ def main() -> None:
                "report" if path.stem in REPORT else "-"}
         for alt in ALTITUDES:
             flight = _flight(path, base.with_changes(altitude=alt))
-            res, gate = _z_residuals(models[alt], flight, full_thrust)
+            res, gate = _z_residuals(models[alt], flight, full)
             after = (flight.t >= onset) & (flight.t < end)
             window = np.abs(res[after])
             peak = np.nanmax(window, axis=0) / spread[alt] if np.isfinite(window).any() else [math.nan] * 2
@@ -117,7 +119,11 @@ def main() -> None:
     result["modelled"] = {}
     for path in healthy + faults:
         flight = _flight(path, base)
-        result["modelled"][path.stem] = round(float(np.mean(modelled(flight, full_thrust))), 4)
+        gate = modelled(flight, full)
+        airborne = json.loads(path.with_suffix(".truth.json").read_text())["flight"]["airborne_s"]  # evaluation only
+        result["modelled"][path.stem] = {"fraction": round(float(np.mean(gate)), 4),
+                                         "modelled_s": round(float(np.sum(gate)) / RATE_HZ, 1),
+                                         "airborne_s": airborne}
     _print(result, spread)
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
@@ -153,8 +159,9 @@ def _print(result: dict, spread: dict) -> None:
                  for a in alts for f in Z_FEATURES]
         print(f"| {name} | {row['role']} | {row['mapping']} {row['size']} | " + " | ".join(cells) + " |")
     print()
-    print("## share of ticks (10 Hz) modelled per log")
-    print(", ".join(f"{k} {100 * v:.1f} %" for k, v in result["modelled"].items()))
+    print("## share of ticks (10 Hz) modelled per log, and modelled seconds / airborne seconds (truth file)")
+    print(", ".join(f"{k} {100 * v['fraction']:.1f} % ({v['modelled_s']:.0f}/{v['airborne_s']:.0f} s)"
+                    for k, v in result["modelled"].items()))
 
 
 def _plot(traces: dict, spread: dict, truth: dict, out: Path) -> None:

@@ -8,7 +8,7 @@ residuals on a noisy, windy, fault-free flight (what a fault must stand out from
 
 `identify_logs` runs it on recorded logs: each log's flights are decimated to the model rate as the
 detection pipeline decimates them, cut to the stretches the model can describe (the vehicle under
-thrust: `modelled`), and split by whole logs (`validation_logs`: every third log validates); one log
+thrust: models.thrust_gate), and split by whole logs (`validation_logs`: every third log validates); one log
 alone is split in halves. Each output keeps the equation-error or the simulation-error fit, whichever
 predicts its shortest-horizon residual better on the estimation flights (`_choose_blocks`).
 """
@@ -34,6 +34,7 @@ from .errors import DataError
 from .flight import Flight
 from .hammerstein_wiener import HammersteinWiener, check_identifiable, fit_percent
 from .residuals import HW_HORIZONS, ModelArrays, flight_features, horizon_prediction
+from .thrust_gate import ThrustGate, full_thrust
 
 #: The paper's Table 1: free-run %Fit (estimation, validation) per output.
 PAPER_FIT: dict[str, tuple[float, float]] = {
@@ -50,12 +51,6 @@ NOISY_VALIDATION = {
 MODEL_FILE, REPORT_FILE, PROFILE_FILE = "hw.npz", "identify.json", "profile.json"
 #: The rate recorded flights are identified at (the committed model's): faster streams are decimated to it.
 RATE_HZ = 10.0
-#: A tick is modelled when the collective thrust has been above this fraction of the motors' full thrust
-#: for the last SETTLE_S: on the ground (disarmed, or armed at spin-arm below spin-min, or landed at ground
-#: idle) the thrust is near 0 and ground contact, not the model, holds the vehicle; in the first seconds of
-#: a spool-up the vehicle is still on the ground with the attitude controller pushing against it.
-THRUST_ON_FRACTION = 0.025
-SETTLE_S = 2.0
 #: The split of several logs: the log at position i (0-based, in the order given) validates when
 #: i % VALIDATE_EVERY == VALIDATE_EVERY - 1 (the 3rd, 6th, ...); with two logs the second validates.
 VALIDATE_EVERY = 3
@@ -266,23 +261,16 @@ def decimate(flight: Flight, rate_hz: float) -> Flight:
                   flight.reset[keep])
 
 
-def modelled(flight: Flight, full_thrust: float) -> np.ndarray:
-    """Per tick, whether the model describes it, from telemetry alone: the collective thrust u_z is above
-    THRUST_ON_FRACTION of `full_thrust` (all motors at full) and, if it was below that earlier in the
-    flight, came back above it at least SETTLE_S ago (a flight that starts under thrust starts in the air)."""
-    on = np.isfinite(flight.u[:, 0]) & (flight.u[:, 0] > THRUST_ON_FRACTION * full_thrust)
-    came_on = np.full(flight.n, -np.inf)  # per tick, when the thrust last came on
-    last = -math.inf
-    for k in range(1, flight.n):
-        if on[k] and not on[k - 1]:
-            last = flight.t[k]
-        came_on[k] = last
-    return on & (flight.t - came_on >= SETTLE_S)
+def modelled(flight: Flight, full: float) -> np.ndarray:
+    """Per tick, whether the model describes it (the vehicle under thrust: models.thrust_gate), with `full`
+    the thrust of all motors at full."""
+    gate = ThrustGate(full)
+    return np.array([gate.update(t, u_z) for t, u_z in zip(flight.t, flight.u[:, 0], strict=True)], bool)
 
 
-def modelled_stretches(flight: Flight, full_thrust: float) -> list[Flight]:
+def modelled_stretches(flight: Flight, full: float) -> list[Flight]:
     """The flight's stretches of modelled ticks with every output, input and IMU value, each its own flight."""
-    ok = (modelled(flight, full_thrust) & np.all(np.isfinite(flight.y), axis=1)
+    ok = (modelled(flight, full) & np.all(np.isfinite(flight.y), axis=1)
           & np.all(np.isfinite(flight.u), axis=1) & np.all(np.isfinite(flight.accel), axis=1))
     edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
     return [flight.slice(lo, hi) for lo, hi in zip(edges[::2], edges[1::2], strict=True) if hi - lo >= 3]
@@ -303,14 +291,14 @@ def identify_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfile 
     (its motors' full thrust sets the thrust gate) and goes into the model directory."""
     started = time.monotonic()
     profile = profile or VehicleProfile()
-    full_thrust = len(profile.motors) * profile.thrust.max_n
+    full = full_thrust(profile)
     say = progress or (lambda _msg: None)
     if not logs:
         raise DataError("no flights to identify from")
     parts, ticks = [], []
     for name, flights in logs:
         flights = [decimate(f, rate_hz) for f in flights]
-        stretches = [s for f in flights for s in modelled_stretches(f, full_thrust)]
+        stretches = [s for f in flights for s in modelled_stretches(f, full)]
         total, kept = sum(f.n for f in flights), sum(s.n for s in stretches)
         ticks.append({"log": name, "ticks": total, "modelled": kept,
                       "fraction": round(kept / total, 4) if total else 0.0})

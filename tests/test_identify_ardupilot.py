@@ -17,10 +17,12 @@ from quadfdi.core.profile import AltitudeSource, Autopilot, Frame, InputSource, 
 from quadfdi.daemon.cli import main
 from quadfdi.daemon.sources import controlled_flights, logs_profile
 from quadfdi.models.flight import Flight
-from quadfdi.models.identify import SETTLE_S, decimate, modelled, validation_logs
+from quadfdi.models.identify import decimate, modelled, validation_logs
+from quadfdi.models.thrust_gate import SETTLE_S, ThrustGate
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import QUICK_REFERENCES
 from quadfdi.sim.stream import write_tlog
+from quadfdi.sim.telemetry import flight_packets
 
 SITL_LOGS = Path(__file__).resolve().parents[1].parent / "shared" / "sitl-logs"
 OUTPUTS = ("z", "roll", "pitch", "yaw")
@@ -98,13 +100,17 @@ def test_sim_paper_takes_no_profile(tmp_path: Path) -> None:
 def test_ticks_on_the_ground_and_in_the_spool_up_are_not_modelled() -> None:
     t = np.arange(0.0, 20.0, 0.1)
     u_z = np.where((t >= 5.0) & (t < 15.0), 1.6, 0.0)  # off, on for 10 s, off (landed)
-    gate = modelled(_flight(t, u_z), full_thrust=4.0)
+    gate = modelled(_flight(t, u_z), full=4.0)
     expected = (t >= 5.0 + SETTLE_S - 1e-9) & (t < 15.0)
     np.testing.assert_array_equal(gate, expected)
     # ground idle (below 2.5 % of full thrust) is not flight either
-    assert not modelled(_flight(t, np.full(t.size, 0.05)), full_thrust=4.0).any()
+    assert not modelled(_flight(t, np.full(t.size, 0.05)), full=4.0).any()
     # a flight that starts under thrust starts in the air
-    assert modelled(_flight(t, np.full(t.size, 1.6)), full_thrust=4.0).all()
+    assert modelled(_flight(t, np.full(t.size, 1.6)), full=4.0).all()
+    # tick by tick (detection): a tick without the input is not modelled and does not restart the settling
+    gate = ThrustGate(4.0)
+    assert [gate.update(k, u) for k, u in enumerate([0.0, 1.6, 1.6, 1.6, math.nan, 1.6])] == [
+        False, False, False, True, False, True]
 
 
 def test_decimation_takes_interval_means_as_the_pipeline_does() -> None:
@@ -159,3 +165,22 @@ def test_identify_on_ardupilot_healthy_logs(tmp_path: Path) -> None:
     assert all(0.7 <= t["fraction"] <= 0.9 and t["modelled"] < t["ticks"] for t in report["ticks"])
     profile = load(out / "profile.json")
     assert profile.autopilot is Autopilot.ARDUPILOT and profile.frame is Frame.ARDUPILOT_PLUS
+
+
+def test_a_bad_profile_or_one_the_log_does_not_match_is_one_line(tmp_path: Path) -> None:
+    (tlog,) = _sim_tlogs(tmp_path, 1)
+    result = run("identify", str(tlog), "--profile", str(tmp_path / "missing.json"), "--out", str(tmp_path / "m"))
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert result.stderr.splitlines()[-1].startswith("quadfdi: error:") and "missing.json" in result.stderr
+    # a profile naming messages this log does not send: refused, naming the file and the message it wanted
+    servo = tmp_path / "servo.json"
+    save(VehicleProfile(inputs=InputSource.SERVO_OUTPUT_RAW, altitude=AltitudeSource.HIGHRES_IMU), servo)
+    with open(tmp_path / "bare.tlog", "wb") as fh:
+        for p in flight_packets(simulate(scenario(duration_s=40))):
+            if p.name != "SERVO_OUTPUT_RAW":
+                fh.write(int(p.t * 1e6).to_bytes(8, "big") + p.data)
+    result = run("identify", str(tmp_path / "bare.tlog"), "--profile", str(servo), "--out", str(tmp_path / "m"))
+    assert result.exit_code == 2
+    line = result.stderr.splitlines()[-1]
+    assert line.startswith("quadfdi: error:") and "bare.tlog" in line and "(SERVO_OUTPUT_RAW) at the tick rate" in line
+    assert not (tmp_path / "m").exists()
