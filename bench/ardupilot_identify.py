@@ -7,8 +7,8 @@ Reproduces the tables of docs/RESULTS.md ("ArduPilot: identification"):
    h03, h06, h09 validate), per channel: the 0.3 s-ahead residual RMS and %Fit on the validation flights,
    for each altitude source (HIGHRES_IMU.pressure_alt: the barometer, AMSL; SCALED_PRESSURE against its
    first reading: barometer 1 above the ground; GLOBAL_POSITION_INT.relative_alt: the EKF).
-2. Per altitude source, on the z-fault flights (truth files give the onset and end; used here only):
-   how far the z residuals (hw0.3_z, hw1_z) stand out after onset against the healthy spread (p99.9 of
+2. Per altitude source (the barometer, the EKF), on the z-fault flights (truth files give the onset and end;
+   used here only): how far the z residuals (Z_FEATURES) stand out after onset against the healthy spread (p99.9 of
    |residual| on the healthy validation flights' modelled ticks): the peak ratio within 30 s after onset,
    and the share of those ticks above the healthy p99.9. The source is chosen on f12, f14, f19 (noise,
    glitch, drift) and reported on f13, f18, f21, f24 (noise, glitch, freeze, drift).
@@ -40,7 +40,11 @@ from quadfdi.models.thrust_gate import full_thrust
 ALTITUDES = (AltitudeSource.HIGHRES_IMU, AltitudeSource.SCALED_PRESSURE, AltitudeSource.GLOBAL_POSITION_INT)
 CHOOSE, REPORT = ("f12", "f14", "f19"), ("f13", "f18", "f21", "f24")
 WINDOW_S = 30.0
-Z_FEATURES = ("hw0.3_z", "hw1_z")
+#: The z residuals compared: the two HW horizons, the accelerometer windows (z against the doubly integrated
+#: accelerometer) and the altitude step scan (a t statistic).
+Z_FEATURES = ("hw0.3_z", "hw1_z", "accel1_z", "accel2_z", "stepscan_z")
+#: The altitude sources of the fault table: the barometer against the EKF.
+FAULT_ALTITUDES = (AltitudeSource.HIGHRES_IMU, AltitudeSource.GLOBAL_POSITION_INT)
 
 
 def _say(message: str) -> None:
@@ -54,7 +58,7 @@ def _flight(path: Path, profile) -> Flight:
 
 
 def _z_residuals(model: HammersteinWiener, flight: Flight, full: float) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 2) z residuals (Z_FEATURES) of a flight, NaN where not modelled, and the modelled mask."""
+    """(N, len(Z_FEATURES)) z residuals of a flight, NaN where not modelled, and the modelled mask."""
     feats = flight_features(ModelArrays.of(model), flight)
     res = feats[:, [FEATURES.index(f) for f in Z_FEATURES]]
     gate = modelled(flight, full)
@@ -103,13 +107,14 @@ def main() -> None:
         end = onset + WINDOW_S if fault["end"] is None else min(onset + WINDOW_S, fault["end"]["time_boot_ms"] * 1e-3)
         row = {"mapping": fault["mapping"], "size": fault["size"], "role": "choose" if path.stem in CHOOSE else
                "report" if path.stem in REPORT else "-"}
-        for alt in ALTITUDES:
+        for alt in FAULT_ALTITUDES:
             flight = _flight(path, base.with_changes(altitude=alt))
             res, gate = _z_residuals(models[alt], flight, full)
             after = (flight.t >= onset) & (flight.t < end)
             window = np.abs(res[after])
-            peak = np.nanmax(window, axis=0) / spread[alt] if np.isfinite(window).any() else [math.nan] * 2
-            above = np.nanmean(window > spread[alt], axis=0) if np.isfinite(window).any() else [math.nan] * 2
+            seen = np.isfinite(window).any()
+            peak = np.nanmax(window, axis=0) / spread[alt] if seen else [math.nan] * len(Z_FEATURES)
+            above = np.nanmean(window > spread[alt], axis=0) if seen else [math.nan] * len(Z_FEATURES)
             row[alt.value] = {f: {"peak_over_p999": float(pk), "share_above_p999": float(ab)}
                               for f, pk, ab in zip(Z_FEATURES, peak, above, strict=True)}
             row[alt.value]["modelled_after_onset"] = float(np.mean(gate[after])) if after.any() else math.nan
@@ -146,18 +151,20 @@ def _print(result: dict, spread: dict) -> None:
             cells.append(f"{r['fit_horizon'][o]:.2f}")
         print(f"| {name} | " + " | ".join(cells) + " |")
     print()
-    print("healthy p99.9 of |z residual| (validation flights): " + "; ".join(
-        f"{alt.value} " + ", ".join(f"{f} {s:.3f} m" for f, s in zip(Z_FEATURES, spread[alt], strict=True))
+    print("healthy p99.9 of |z residual| (validation flights; stepscan_z is a t statistic): " + "; ".join(
+        f"{alt.value} " + ", ".join(f"{f} {s:.3f}" for f, s in zip(Z_FEATURES, spread[alt], strict=True))
         for alt in spread))
     print()
     print("## z faults: peak |residual| / healthy p99.9 within 30 s after onset (share of ticks above)")
-    alts = list(result["ardupilot"])
-    print("| flight | role | mapping | " + " | ".join(f"{a} {f}" for a in alts for f in Z_FEATURES) + " |")
+    alts = [alt.value for alt in FAULT_ALTITUDES]
+    short = {"highres_imu": "baro", "global_position_int": "EKF"}
+    print("| flight | role | mapping | " + " | ".join(f"{short[a]} {f}" for a in alts for f in Z_FEATURES) + " |")
     print("|---" * (3 + len(alts) * len(Z_FEATURES)) + "|")
     for name, row in result["z_faults"].items():
         cells = [f"{row[a][f]['peak_over_p999']:.1f} ({100 * row[a][f]['share_above_p999']:.0f} %)"
                  for a in alts for f in Z_FEATURES]
-        print(f"| {name} | {row['role']} | {row['mapping']} {row['size']} | " + " | ".join(cells) + " |")
+        size = f"{row['size']['value']:g} {row['size']['unit']}"
+        print(f"| {name} | {row['role']} | {row['mapping']} {size} | " + " | ".join(cells) + " |")
     print()
     print("## share of ticks (10 Hz) modelled per log, and modelled seconds / airborne seconds (truth file)")
     print(", ".join(f"{k} {100 * v['fraction']:.1f} % ({v['modelled_s']:.0f}/{v['airborne_s']:.0f} s)"
@@ -173,7 +180,7 @@ def _plot(traces: dict, spread: dict, truth: dict, out: Path) -> None:
     names = sorted({name for name, _ in traces})
     fig, axes = plt.subplots(len(names), 1, figsize=(10, 2.2 * len(names)), sharex=True)
     for ax, name in zip(np.atleast_1d(axes), names, strict=True):
-        for alt in ALTITUDES:
+        for alt in FAULT_ALTITUDES:
             t, r = traces[name, alt]
             ax.plot(t, r, lw=0.8, label=f"{alt.value} (healthy p99.9 {spread[alt][0]:.3f} m)")
         ax.axvline(0.0, color="k", lw=0.8)
