@@ -411,7 +411,7 @@ def controlled_flights(path: str | Path, on_damage: OnDamage | None = None,
             AltitudeSource).index(alt)))
         chosen[sysid] = _trim(flights[inputs, best][sysid])
     if not chosen:
-        wanted = "/".join(_INPUT_MESSAGES[inp] for inp in ({inp for inp, _ in aligners}))
+        wanted = "/".join(_INPUT_MESSAGES[inp] for inp in InputSource if any(i is inp for i, _ in aligners))
         raise DataError(f"{path}: no vehicle with control inputs ({wanted}) at the tick rate: {'; '.join(seen)}")
     return chosen
 

@@ -269,9 +269,9 @@ def modelled(flight: Flight, full: float) -> np.ndarray:
 
 
 def modelled_stretches(flight: Flight, full: float) -> list[Flight]:
-    """The flight's stretches of modelled ticks with every output, input and IMU value, each its own flight."""
-    ok = (modelled(flight, full) & np.all(np.isfinite(flight.y), axis=1)
-          & np.all(np.isfinite(flight.u), axis=1) & np.all(np.isfinite(flight.accel), axis=1))
+    """The flight's stretches of modelled ticks with every output and input, each its own flight (the HW
+    model needs no IMU)."""
+    ok = modelled(flight, full) & np.all(np.isfinite(flight.y), axis=1) & np.all(np.isfinite(flight.u), axis=1)
     edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
     return [flight.slice(lo, hi) for lo, hi in zip(edges[::2], edges[1::2], strict=True) if hi - lo >= 3]
 
