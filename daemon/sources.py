@@ -460,9 +460,10 @@ _ARDUPILOT = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
 
 
 def logs_profile(paths: Iterable[str | Path]) -> VehicleProfile | None:
-    """The vehicle profile the first log's messages propose, or None for this project's simulator (whose
-    logs controlled_flights reads by guessing). Stand-in until the survey of HEARTBEAT and PARAM_VALUEs
-    (daemon.survey) lands: an ArduPilot QUAD/PLUS with its default thrust curve (MOT_PWM 1000-2000,
+    """The vehicle profile the first log's messages propose, or None for this project's simulator (its
+    HEARTBEAT names MAV_AUTOPILOT_GENERIC, or none is sent; controlled_flights reads its logs by guessing).
+    Stand-in until the survey of HEARTBEAT and PARAM_VALUEs (daemon.survey) lands: an ArduPilot QUAD
+    (plus, x or h from FRAME_CLASS/FRAME_TYPE) with its default thrust curve (MOT_PWM 1000-2000,
     MOT_SPIN_MIN 0.15, MOT_SPIN_MAX 0.95, MOT_THST_EXPO 0.65), inputs from SERVO_OUTPUT_RAW in units of one
     motor's full thrust, altitude from the barometer (HIGHRES_IMU.pressure_alt)."""
     path = next(iter(paths))
@@ -470,14 +471,20 @@ def logs_profile(paths: Iterable[str | Path]) -> VehicleProfile | None:
     for item in open_source(path):
         msg = item.msg
         kind = msg.get_type()
-        if kind == "HEARTBEAT" and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
+        if (kind == "HEARTBEAT" and autopilot is None and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+                and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID):  # the vehicle's first (not a ground station's)
             autopilot = msg.autopilot
         elif kind == "PARAM_VALUE" and msg.param_id in ("FRAME_CLASS", "FRAME_TYPE"):
             params[msg.param_id] = int(msg.param_value)
-        if autopilot is not None and len(params) == 2:
+        if autopilot is not None and (autopilot != _ARDUPILOT or len(params) == 2):
             break
-    if autopilot != _ARDUPILOT:
+    if autopilot in (None, mavlink.MAV_AUTOPILOT_GENERIC):
         return None
+    if autopilot != _ARDUPILOT:
+        known = mavlink.enums["MAV_AUTOPILOT"]
+        name = known[autopilot].name if autopilot in known else autopilot
+        raise DataError(f"{path}: the autopilot is {name}, whose profile cannot be proposed yet: give the "
+                        "vehicle's profile with --profile")
     frame = ARDUPILOT_QUAD_TYPES.get(params.get("FRAME_TYPE", -1)) if params.get("FRAME_CLASS") == 1 else None
     if frame is None:
         found = (f"FRAME_CLASS {params['FRAME_CLASS']} and FRAME_TYPE {params['FRAME_TYPE']}, not a QUAD plus, x or h"

@@ -184,3 +184,18 @@ def test_a_bad_profile_or_one_the_log_does_not_match_is_one_line(tmp_path: Path)
     line = result.stderr.splitlines()[-1]
     assert line.startswith("quadfdi: error:") and "bare.tlog" in line and "(SERVO_OUTPUT_RAW) at the tick rate" in line
     assert not (tmp_path / "m").exists()
+
+
+def test_a_log_of_another_autopilot_needs_its_profile(tmp_path: Path) -> None:
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    beat = mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0).pack(mav)
+    (tlog,) = _sim_tlogs(tmp_path, 1)
+    px4 = tmp_path / "px4.tlog"
+    px4.write_bytes(int(1e15).to_bytes(8, "big") + beat + tlog.read_bytes())
+    result = run("identify", str(px4), "--out", str(tmp_path / "m"))
+    assert result.exit_code == 2
+    assert result.stderr.splitlines()[-1] == (
+        f"quadfdi: error: {px4}: the autopilot is MAV_AUTOPILOT_PX4, whose profile cannot be proposed yet: "
+        "give the vehicle's profile with --profile")
