@@ -171,6 +171,10 @@ def _print(result: dict, spread: dict) -> None:
                     for k, v in result["modelled"].items()))
 
 
+_LABELS = {AltitudeSource.HIGHRES_IMU: "barometer (HIGHRES_IMU.pressure_alt)",
+           AltitudeSource.GLOBAL_POSITION_INT: "EKF (GLOBAL_POSITION_INT.relative_alt)"}
+
+
 def _plot(traces: dict, spread: dict, truth: dict, out: Path) -> None:
     import matplotlib
 
@@ -182,11 +186,13 @@ def _plot(traces: dict, spread: dict, truth: dict, out: Path) -> None:
     for ax, name in zip(np.atleast_1d(axes), names, strict=True):
         for alt in FAULT_ALTITUDES:
             t, r = traces[name, alt]
-            ax.plot(t, r, lw=0.8, label=f"{alt.value} (healthy p99.9 {spread[alt][0]:.3f} m)")
+            ax.plot(t, r, lw=0.8, label=f"{_LABELS[alt]} (healthy p99.9 {spread[alt][0]:.3f} m)")
         ax.axvline(0.0, color="k", lw=0.8)
         ax.set_xlim(-30, 40)
         ax.set_ylabel("hw0.3_z (m)")
-        ax.set_title(f"{name}: {truth[name]['mapping']} {truth[name]['size']}", fontsize=9)
+        size = truth[name]["size"]
+        ax.set_title(f"{name}: {truth[name]['mapping']} {size['value']:g} {size['unit']} (onset at 0; cleared at 30 s "
+                     f"in {'this' if truth[name]['end'] else 'no'} flight)", fontsize=9)
         ax.legend(fontsize=7, loc="upper left")
     np.atleast_1d(axes)[-1].set_xlabel("s after onset")
     fig.tight_layout()
