@@ -30,7 +30,8 @@ import numpy as np
 
 from quadfdi.core.names import OUTPUTS
 from quadfdi.core.profile import AltitudeSource
-from quadfdi.daemon.sources import controlled_flights, logs_profile
+from quadfdi.daemon.sources import controlled_flights
+from quadfdi.daemon.survey import survey
 from quadfdi.models.flight import Flight
 from quadfdi.models.hammerstein_wiener import HammersteinWiener
 from quadfdi.models.identify import RATE_HZ, decimate, identify_logs, identify_sim_paper, modelled, validation_logs
@@ -76,7 +77,7 @@ def main() -> None:
     faults = sorted((args.logs / "faults").glob("f*.tlog"))
     truth = {p.stem: json.loads(p.with_suffix(".truth.json").read_text())["fault"] for p in faults}
     z_faults = [p for p in faults if truth[p.stem]["class"] == "z"]
-    base = logs_profile(healthy)
+    base = survey(healthy).profile
     full = full_thrust(base)
     result: dict = {"validation_logs": [p.stem for p, v in zip(healthy, validation_logs(len(healthy)), strict=True)
                                         if v]}

@@ -16,7 +16,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -231,7 +231,7 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
     from quadfdi.models.errors import DataError
     from quadfdi.models.identify import identify_logs, identify_sim_paper
 
-    from .sources import controlled_flights, logs_profile
+    from .sources import controlled_flights
 
     if bool(data) == sim_paper:
         raise click.UsageError("give DATA files or --sim-paper (one of the two)")
@@ -242,7 +242,7 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
     if sim_paper:
         report = identify_sim_paper(max_nfev=max_nfev, progress=progress)
     else:
-        profile = load(profile_path) if profile_path is not None else logs_profile(data)  # the survey's seam
+        profile = load(profile_path) if profile_path is not None else _surveyed_profile(data, progress)
         progress("profile: guessed per log (this project's simulator)" if profile is None else
                  f"profile: {profile.autopilot}, {profile.frame}, inputs {profile.inputs_message}, "
                  f"altitude {profile.altitude_message}")
@@ -264,6 +264,28 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
     progress(f"{out_dir} holds the Hammerstein-Wiener model, not yet a detector: `quadfdi train --hw {out_dir} "
              "--out MODEL` trains the classifier on it (with this project's simulated flights)")
     click.echo(report.to_json() if as_json else report.table())
+
+
+def _surveyed_profile(data: tuple[Path, ...], progress: Callable[[str], None]) -> Any:
+    """The profile the logs propose (`quadfdi profile`), its notes said; None for this project's simulator
+    (whose logs are read by guessing their input and altitude messages, per log); refused (one line) where
+    the vehicle's frame or autopilot is not known well enough to turn its motor outputs into inputs."""
+    from quadfdi.core.profile import Autopilot
+    from quadfdi.models.errors import DataError
+
+    from .survey import survey
+
+    found = survey(data)
+    for note in found.notes:
+        progress(f"profile: {note}")
+    where = str(data[0]) if len(data) == 1 else f"the {len(data)} files"
+    if found.profile.autopilot not in (Autopilot.QUADFDI, Autopilot.ARDUPILOT):
+        raise DataError(f"{where}: the autopilot is {found.profile.autopilot.value}, whose profile cannot be "
+                        "proposed yet: give the vehicle's profile with --profile")
+    if found.profile.autopilot is Autopilot.ARDUPILOT and found.frame_assumed:
+        raise DataError(f"{where}: an ArduPilot vehicle, but its frame is unknown (see the notes above): give the "
+                        "vehicle's profile with --profile")
+    return None if found.profile.autopilot is Autopilot.QUADFDI else found.profile
 
 
 @main.command()

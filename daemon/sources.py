@@ -17,8 +17,7 @@ in their latest reading: a file cut short, bytes or chunks skipped.
 else a scenario .json) and refuses anything else with a DataError that names the file. `flights_from_source` aligns a
 source into one Flight per vehicle; `controlled_flights` does so for identification, with a vehicle
 profile (or, for this project's simulator's logs, choosing the input and altitude messages each vehicle
-actually sends) and refusing a file without control inputs. `logs_profile` is the profile a log's own
-messages propose (a stand-in for the survey of its HEARTBEAT and PARAM_VALUEs).
+actually sends) and refusing a file without control inputs.
 """
 
 from __future__ import annotations
@@ -35,11 +34,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quadfdi.core.errors import unreadable
 from quadfdi.core.profile import (
-    ARDUPILOT_QUAD_TYPES,
     AltitudeSource,
-    Autopilot,
     InputSource,
-    ThrustCurve,
     VehicleProfile,
 )
 from quadfdi.models.align import Aligner
@@ -471,44 +467,3 @@ def _trim(flight: Flight) -> Flight:
     """Cut the ticks before the first and after the last one with every output and input."""
     ok = np.flatnonzero(np.all(np.isfinite(flight.y), axis=1) & np.all(np.isfinite(flight.u), axis=1))
     return flight.slice(int(ok[0]), int(ok[-1]) + 1) if ok.size else flight.slice(0, 0)
-
-
-#: The autopilot HEARTBEAT's MAV_AUTOPILOT values a log's profile can be proposed for.
-_ARDUPILOT = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
-
-
-def logs_profile(paths: Iterable[str | Path]) -> VehicleProfile | None:
-    """The vehicle profile the first log's messages propose, or None for this project's simulator (its
-    HEARTBEAT names MAV_AUTOPILOT_GENERIC, or none is sent; controlled_flights reads its logs by guessing).
-    Stand-in until the survey of HEARTBEAT and PARAM_VALUEs (daemon.survey) lands: an ArduPilot QUAD
-    (plus, x or h from FRAME_CLASS/FRAME_TYPE) with its default thrust curve (MOT_PWM 1000-2000,
-    MOT_SPIN_MIN 0.15, MOT_SPIN_MAX 0.95, MOT_THST_EXPO 0.65), inputs from SERVO_OUTPUT_RAW in units of one
-    motor's full thrust, altitude from the barometer (HIGHRES_IMU.pressure_alt)."""
-    path = next(iter(paths))
-    autopilot, params = None, {}
-    for item in open_source(path):
-        msg = item.msg
-        kind = msg.get_type()
-        if (kind == "HEARTBEAT" and autopilot is None and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
-                and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID):  # the vehicle's first (not a ground station's)
-            autopilot = msg.autopilot
-        elif kind == "PARAM_VALUE" and msg.param_id in ("FRAME_CLASS", "FRAME_TYPE"):
-            params[msg.param_id] = int(msg.param_value)
-        if autopilot is not None and (autopilot != _ARDUPILOT or len(params) == 2):
-            break
-    if autopilot in (None, mavlink.MAV_AUTOPILOT_GENERIC):
-        return None
-    if autopilot != _ARDUPILOT:
-        known = mavlink.enums["MAV_AUTOPILOT"]
-        name = known[autopilot].name if autopilot in known else autopilot
-        raise DataError(f"{path}: the autopilot is {name}, whose profile cannot be proposed yet: give the "
-                        "vehicle's profile with --profile")
-    frame = ARDUPILOT_QUAD_TYPES.get(params.get("FRAME_TYPE", -1)) if params.get("FRAME_CLASS") == 1 else None
-    if frame is None:
-        found = (f"FRAME_CLASS {params['FRAME_CLASS']} and FRAME_TYPE {params['FRAME_TYPE']}, not a QUAD plus, x or h"
-                 if len(params) == 2 else "no FRAME_CLASS and FRAME_TYPE parameters in the log")
-        raise DataError(f"{path}: an ArduPilot vehicle with {found}: its frame is unknown; give the vehicle's "
-                        "profile with --profile")
-    return VehicleProfile.of_frame(frame, autopilot=Autopilot.ARDUPILOT, inputs=InputSource.SERVO_OUTPUT_RAW,
-                                   altitude=AltitudeSource.HIGHRES_IMU,
-                                   thrust=ThrustCurve(1000.0, 2000.0, 0.15, 0.95, 0.65, 1.0), arm_m=1.0, yaw_m=1.0)

@@ -114,6 +114,11 @@ class Survey:
     #: The message each model input comes from (ticks, inputs, altitude, IMU), as proposed.
     uses: dict[str, str] = field(default_factory=dict)
 
+    @property
+    def frame_assumed(self) -> bool:
+        """Whether the frame could not be read from the vehicle's parameters and was assumed (see the notes)."""
+        return any(f"frame {ASSUMED_FRAME.value} assumed" in note for note in self.notes)
+
     def text(self) -> str:
         """The survey for a person: what was read, the profile as TOML, the rates table and the notes."""
         where = self.files[0] if len(self.files) == 1 else f"{len(self.files)} files"

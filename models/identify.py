@@ -304,6 +304,9 @@ def identify_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfile 
                       "fraction": round(kept / total, 4) if total else 0.0})
         say(f"{name}: {kept} of {total} ticks at {rate_hz:g} Hz modelled (under thrust)")
         parts.append(stretches)
+    if not any(parts):
+        raise DataError("no tick under thrust: the vehicle never flew in these logs (the model describes the "
+                        "vehicle in the air, see models/thrust_gate.py)")
     if len(logs) == 1:
         est, val = split_half(parts[0])
         names_est = names_val = [logs[0][0]]

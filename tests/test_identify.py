@@ -201,4 +201,5 @@ def _real_logs() -> list[Path]:
 @pytest.mark.parametrize("path", _real_logs(), ids=lambda p: p.name)
 def test_identify_refuses_each_real_log(path: Path, tmp_path: Path) -> None:
     line = assert_refused(run("identify", str(path), "--out", str(tmp_path / "m")), path.name)
-    assert any(s in line for s in ("at the tick rate", "Hz: the model needs at least", "its frame is unknown")), line
+    assert any(s in line for s in ("at the tick rate", "Hz: the model needs at least", "its frame is unknown",
+                                   "the vehicle never flew")), line

@@ -11,11 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from flights import heartbeat, messages, write
 
 from conftest import scenario
 from quadfdi.core.profile import AltitudeSource, Autopilot, Frame, InputSource, VehicleProfile, load, save
 from quadfdi.daemon.cli import main
-from quadfdi.daemon.sources import controlled_flights, logs_profile
+from quadfdi.daemon.sources import controlled_flights
+from quadfdi.daemon.survey import survey
 from quadfdi.models.flight import Flight
 from quadfdi.models.identify import decimate, modelled, validation_logs
 from quadfdi.models.thrust_gate import SETTLE_S, ThrustGate
@@ -82,7 +84,7 @@ def test_identify_splits_by_whole_logs_and_writes_the_profile(tmp_path: Path) ->
 
 def test_identify_without_a_profile_writes_the_simulators(tmp_path: Path) -> None:
     (tlog,) = _sim_tlogs(tmp_path, 1, duration_s=60.0)
-    assert logs_profile([tlog]) is None  # not an ArduPilot log: read by guessing, as before
+    assert survey([tlog]).profile.autopilot is Autopilot.QUADFDI  # not an ArduPilot log: read by guessing
     result = run("identify", str(tlog), "--out", str(tmp_path / "m"), "--max-nfev", "0", "--json")
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
@@ -133,8 +135,8 @@ def _healthy() -> list[Path]:
 
 @pytest.mark.skipif(not _healthy(), reason=f"ArduPilot SITL logs not found at {SITL_LOGS}")
 def test_an_ardupilot_log_proposes_its_quad_plus_profile() -> None:
-    profile = logs_profile(_healthy()[:1])
-    assert profile is not None and profile.autopilot is Autopilot.ARDUPILOT and profile.frame is Frame.ARDUPILOT_PLUS
+    profile = survey(_healthy()[:1]).profile
+    assert profile.autopilot is Autopilot.ARDUPILOT and profile.frame is Frame.ARDUPILOT_PLUS
     assert profile.inputs is InputSource.SERVO_OUTPUT_RAW and profile.altitude is AltitudeSource.HIGHRES_IMU
     (flight,) = controlled_flights(_healthy()[0], profile=profile).values()
     assert flight.rate_hz == pytest.approx(50.0) and np.all(np.isfinite(flight.u[flight.u[:, 0] > 0]))
@@ -189,13 +191,11 @@ def test_a_bad_profile_or_one_the_log_does_not_match_is_one_line(tmp_path: Path)
 def test_a_log_of_another_autopilot_needs_its_profile(tmp_path: Path) -> None:
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    beat = mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0).pack(mav)
-    (tlog,) = _sim_tlogs(tmp_path, 1)
-    px4 = tmp_path / "px4.tlog"
-    px4.write_bytes(int(1e15).to_bytes(8, "big") + beat + tlog.read_bytes())
+    log = simulate(scenario(duration_s=40.0, seed=1, reference=QUICK_REFERENCES["paper"]))
+    px4 = write(messages(log, lambda t, msg: (heartbeat(msg.type, mavlink.MAV_AUTOPILOT_PX4),)
+                         if msg.get_type() == "HEARTBEAT" else (msg,)), tmp_path / "px4.tlog")
     result = run("identify", str(px4), "--out", str(tmp_path / "m"))
     assert result.exit_code == 2
     assert result.stderr.splitlines()[-1] == (
-        f"quadfdi: error: {px4}: the autopilot is MAV_AUTOPILOT_PX4, whose profile cannot be proposed yet: "
+        f"quadfdi: error: {px4}: the autopilot is px4, whose profile cannot be proposed yet: "
         "give the vehicle's profile with --profile")
