@@ -45,7 +45,7 @@ class AltitudeSource(StrEnum):
     GLOBAL_POSITION_INT = "global_position_int"  # relative_alt, mm: the EKF's estimate
     LOCAL_POSITION_NED = "local_position_ned"  # -z (NED is positive down): the EKF's estimate
     VFR_HUD = "vfr_hud"  # alt (AMSL on most autopilots: a constant offset from the others)
-    HIGHRES_IMU = "highres_imu"  # pressure_alt: the primary barometer's altitude (ArduPilot)
+    HIGHRES_IMU = "highres_imu"  # pressure_alt: the primary barometer (ArduPilot), against the first reading
     SCALED_PRESSURE = "scaled_pressure"  # press_abs (hPa) against the first reading: barometer 1
 
 
@@ -161,6 +161,9 @@ class VehicleProfile:
     arm_m: float = 0.24  # roll/pitch moment per N of a motor's thrust times its factor, m
     yaw_m: float = 1.1e-6 / 5.4e-5  # yaw moment per N of thrust (rotor drag / thrust coefficient), m
     raw_imu_scale: float = 9.80665e-3  # RAW_IMU xacc/yacc/zacc to m/s^2 (taken as mG)
+    #: Below this share of all motors' full thrust the vehicle is taken to be on the ground, where the model
+    #: does not describe it (models/thrust_gate.py); 0: always in the air (this project's simulator).
+    airborne_thrust: float = 0.0
     gap_s: float = 1.0  # a telemetry gap longer than this restarts the model state
     stale_s: float = 1.0  # altitude, inputs or IMU held longer than this count as missing
 
@@ -211,7 +214,7 @@ def to_dict(profile: VehicleProfile) -> dict[str, Any]:
 
 _ENUMS = {"autopilot": Autopilot, "altitude": AltitudeSource, "inputs": InputSource, "imu": ImuSource,
           "frame": Frame}
-_NUMBERS = {"arm_m": (0.0, 100.0), "yaw_m": (0.0, 100.0), "raw_imu_scale": (0.0, 100.0),
+_NUMBERS = {"arm_m": (0.0, 100.0), "yaw_m": (0.0, 100.0), "raw_imu_scale": (0.0, 100.0), "airborne_thrust": (0.0, 0.5),
             "gap_s": (0.05, 3600.0), "stale_s": (0.05, 3600.0)}
 
 

@@ -47,6 +47,7 @@ from quadfdi.core.profile import (
 )
 from quadfdi.models.errors import DataError
 from quadfdi.models.pipeline import VEHICLE_TYPES, vehicle_type_name
+from quadfdi.models.thrust_gate import THRUST_ON_FRACTION
 
 from .sources import INPUT_RATE_FRACTION, open_source
 
@@ -339,7 +340,8 @@ def _profile(autopilot: Autopilot, vehicle: _Vehicle, rates: dict[str, float], r
     frame, outputs, thrust = _ardupilot_vehicle(vehicle, notes) if autopilot is Autopilot.ARDUPILOT \
         else _assumed_vehicle(autopilot, notes)
     return VehicleProfile(autopilot=autopilot, altitude=altitude, inputs=inputs, imu=imu, frame=frame,
-                          motors=motors_of(frame, outputs), thrust=thrust, arm_m=1.0, yaw_m=1.0)
+                          motors=motors_of(frame, outputs), thrust=thrust, arm_m=1.0, yaw_m=1.0,
+                          airborne_thrust=THRUST_ON_FRACTION)
 
 
 def _assumed_vehicle(autopilot: Autopilot, notes: list[str]) -> tuple[Frame, dict[int, int], ThrustCurve]:

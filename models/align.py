@@ -48,7 +48,7 @@ _ALTITUDE_FIELDS = {
     AltitudeSource.GLOBAL_POSITION_INT: ("GLOBAL_POSITION_INT", lambda m: m.relative_alt * 1e-3),
     AltitudeSource.LOCAL_POSITION_NED: ("LOCAL_POSITION_NED", lambda m: -m.z),
     AltitudeSource.VFR_HUD: ("VFR_HUD", lambda m: m.alt),
-    AltitudeSource.HIGHRES_IMU: ("HIGHRES_IMU", lambda m: m.pressure_alt),
+    AltitudeSource.HIGHRES_IMU: ("HIGHRES_IMU", lambda m: m.pressure_alt),  # m; see _barometer_altitude
     AltitudeSource.SCALED_PRESSURE: ("SCALED_PRESSURE", lambda m: m.press_abs),  # hPa; see _pressure_altitude
 }
 #: servo1_raw .. servo16_raw, by 1-based channel.
@@ -130,7 +130,7 @@ class _Vehicle:
         self.yaw = math.nan  # last unwrapped yaw; NaN restarts the unwrapping
         self.reset = True
         self.stats = VehicleStats()
-        self.p0 = math.nan  # the ground reference of a pressure altitude: the first reading since boot
+        self.p0 = math.nan  # the ground reference of a barometric altitude: the first reading since boot
 
     def reboot(self) -> None:
         """Start the vehicle afresh, keeping only what arrived since the last tick (the new boot's first sample)."""
@@ -165,6 +165,8 @@ class Aligner:
         self.altitude_message, self.inputs_message = alt_type, profile.inputs_message
         if profile.altitude is AltitudeSource.SCALED_PRESSURE:
             altitude = self._pressure_altitude
+        elif profile.altitude is AltitudeSource.HIGHRES_IMU:
+            altitude = self._barometer_altitude
         else:
             altitude = self._altitude_handler(alt_read)
         handlers: dict[str, list[Callable[[_Vehicle, Any], Any]]] = {"ATTITUDE": [self._attitude]}
@@ -316,6 +318,18 @@ class Aligner:
             v.stats.invalid += 1
             return
         self._input(v, u)
+
+    @staticmethod
+    def _barometer_altitude(v: _Vehicle, m: Any) -> None:
+        """HIGHRES_IMU.pressure_alt (m; ArduPilot sends it above sea level) -> altitude above the vehicle's
+        first reading since boot, as the other sources are relative to home: a site's elevation is no input."""
+        z = m.pressure_alt
+        if not -_MAX_ALT <= z <= _MAX_ALT:
+            v.stats.invalid += 1
+            return
+        if v.p0 != v.p0:
+            v.p0 = z
+        v.alt.set(z - v.p0)
 
     def _pressure_altitude(self, v: _Vehicle, m: Any) -> None:
         """SCALED_PRESSURE.press_abs (hPa) -> altitude above the vehicle's first reading since boot (the

@@ -34,7 +34,7 @@ from .errors import DataError
 from .flight import Flight
 from .hammerstein_wiener import HammersteinWiener, check_identifiable, fit_percent
 from .residuals import HW_HORIZONS, ModelArrays, flight_features, horizon_prediction
-from .thrust_gate import ThrustGate, full_thrust
+from .thrust_gate import THRUST_ON_FRACTION, ThrustGate, full_thrust
 
 #: The paper's Table 1: free-run %Fit (estimation, validation) per output.
 PAPER_FIT: dict[str, tuple[float, float]] = {
@@ -261,17 +261,18 @@ def decimate(flight: Flight, rate_hz: float) -> Flight:
                   flight.reset[keep])
 
 
-def modelled(flight: Flight, full: float) -> np.ndarray:
+def modelled(flight: Flight, full: float, fraction: float = THRUST_ON_FRACTION) -> np.ndarray:
     """Per tick, whether the model describes it (the vehicle under thrust: models.thrust_gate), with `full`
-    the thrust of all motors at full."""
-    gate = ThrustGate(full)
+    the thrust of all motors at full and `fraction` of it the threshold (0: every tick)."""
+    gate = ThrustGate(full, fraction)
     return np.array([gate.update(t, u_z) for t, u_z in zip(flight.t, flight.u[:, 0], strict=True)], bool)
 
 
-def modelled_stretches(flight: Flight, full: float) -> list[Flight]:
+def modelled_stretches(flight: Flight, full: float, fraction: float = THRUST_ON_FRACTION) -> list[Flight]:
     """The flight's stretches of modelled ticks with every output and input, each its own flight (the HW
     model needs no IMU)."""
-    ok = modelled(flight, full) & np.all(np.isfinite(flight.y), axis=1) & np.all(np.isfinite(flight.u), axis=1)
+    ok = modelled(flight, full, fraction) & np.all(np.isfinite(flight.y), axis=1) \
+        & np.all(np.isfinite(flight.u), axis=1)
     edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
     return [flight.slice(lo, hi) for lo, hi in zip(edges[::2], edges[1::2], strict=True) if hi - lo >= 3]
 
@@ -298,7 +299,7 @@ def identify_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfile 
     parts, ticks = [], []
     for name, flights in logs:
         flights = [decimate(f, rate_hz) for f in flights]
-        stretches = [s for f in flights for s in modelled_stretches(f, full)]
+        stretches = [s for f in flights for s in modelled_stretches(f, full, profile.airborne_thrust)]
         total, kept = sum(f.n for f in flights), sum(s.n for s in stretches)
         ticks.append({"log": name, "ticks": total, "modelled": kept,
                       "fraction": round(kept / total, 4) if total else 0.0})

@@ -30,6 +30,7 @@ from .align import Aligner
 from .bundle import Bundle
 from .decision import Decider, DecisionRule, Event
 from .residuals import FEATURES, ModelArrays, ResidualGenerator
+from .thrust_gate import ThrustGate, full_thrust
 from .tick import Tick
 
 #: Up to this many missing ticks (lost ATTITUDE packets) are filled in by linear interpolation
@@ -82,6 +83,8 @@ class Reason(str):
         return reason
 
 
+#: The reason when every tick had too little thrust to be in the air (the model describes flight only).
+ON_GROUND = Reason("on the ground (too little thrust to fly)", "on the ground")
 #: The reason when nothing else is wrong but nothing was classified (also what a warm-up looks like).
 UNCLASSIFIED = Reason("not enough clean history to classify", "no clean history")
 
@@ -96,6 +99,7 @@ class Tally(NamedTuple):
     no_altitude: int
     no_imu: int
     held: int
+    on_ground: int
 
     def minus(self, earlier: Tally) -> Tally:
         """What was counted between `earlier` and this tally."""
@@ -115,6 +119,7 @@ class VehicleState:
     no_inputs: int = 0  # ticks without control inputs
     no_altitude: int = 0  # ticks without an altitude
     no_imu: int = 0  # ticks without the IMU's specific force (not classified: the altitude residuals need it)
+    on_ground: int = 0  # ticks under too little thrust to be in the air (models/thrust_gate.py): not modelled
     filled: int = 0  # missing ticks filled in by interpolation
     held: int = 0  # ticks dropped (then filled in) because an altitude, input or IMU message was lost
     gappy: float = 0.0  # running share of ticks that came after a gap
@@ -124,6 +129,7 @@ class VehicleState:
     mav_type: int | None = None  # MAV_TYPE of the vehicle's autopilot HEARTBEAT; None: none seen
     autopilot: int | None = None  # MAV_AUTOPILOT of that HEARTBEAT; None: none seen
     model_autopilots: frozenset[int] | None = None  # the MAV_AUTOPILOTs the model is for; None: any
+    gate: ThrustGate | None = None  # which ticks are in the air; None: all
 
     @property
     def last_t(self) -> float | None:
@@ -138,7 +144,8 @@ class VehicleState:
 
     def tally(self) -> Tally:
         """The tick counters now (for judging over a stretch of time: the difference of two tallies)."""
-        return Tally(self.ticks, self.classified, self.slow, self.no_inputs, self.no_altitude, self.no_imu, self.held)
+        return Tally(self.ticks, self.classified, self.slow, self.no_inputs, self.no_altitude, self.no_imu, self.held,
+                     self.on_ground)
 
     def applicability(self, rate_hz: float, inputs: str = "ACTUATOR_CONTROL_TARGET", altitude: str = "ALTITUDE",
                       since: Tally | None = None) -> Reason | None:
@@ -166,6 +173,8 @@ class VehicleState:
                           f"or are lost ({altitude}, {inputs}, {_IMU_MESSAGES})", "alt/inputs/IMU slow")
         if n.slow > 0.5 * n.ticks:
             return Reason(f"ticks (ATTITUDE) arrive slower than the model's {rate_hz:g} Hz", "ATTITUDE too slow")
+        if n.on_ground == n.ticks:
+            return ON_GROUND
         return UNCLASSIFIED if n.classified == 0 else None
 
 
@@ -226,6 +235,8 @@ class Pipeline:
         self.vehicles: dict[int, VehicleState] = {}
         #: The autopilots the model was made for (its profile's; a model without one: this project's simulator).
         self.autopilots = AUTOPILOTS[(bundle.profile or VehicleProfile()).autopilot]
+        profile = self.aligner.profile
+        self._gate = (full_thrust(profile), profile.airborne_thrust) if profile.airborne_thrust > 0 else None
 
     def warm_up(self) -> None:
         """Compile the residual and classifier kernels now (seconds on a fresh checkout), on a
@@ -268,7 +279,8 @@ class Pipeline:
         state = self.vehicles.get(sysid)
         if state is None:
             state = self.vehicles[sysid] = VehicleState(ResidualGenerator(self.model), Decider(self.rule, sysid),
-                                                        model_autopilots=self.autopilots)
+                                                        model_autopilots=self.autopilots,
+                                                        gate=None if self._gate is None else ThrustGate(*self._gate))
         return state
 
     def _heartbeat(self, msg: Any) -> VehicleState | None:
@@ -316,7 +328,11 @@ class Pipeline:
             state.no_altitude += 1
         imu = math.isfinite(tick.accel[0] + tick.accel[1] + tick.accel[2])  # (np.isfinite costs 2 us a tick)
         state.no_imu += not imu
-        if tick.reset or late or not state.type_applies:  # another vehicle type or autopilot: never classified
+        grounded = state.gate is not None and tick.u[0] == tick.u[0] and not state.gate.update(tick.t, tick.u[0])
+        if grounded:  # on the ground the model does not apply: no history, no class, a fresh start in the air
+            state.on_ground += 1
+            imu = False
+        if tick.reset or late or grounded or not state.type_applies:  # (another vehicle type or autopilot: never)
             state.decider.reset()
             tick = Tick(tick.sysid, tick.t, tick.y, tick.gyro, tick.accel, tick.u, True)
         state.previous = tick

@@ -32,7 +32,8 @@ class ReplaySummary:
         for sysid, state in pipeline.vehicles.items():
             span = 0.0 if state.first_t is None else state.last_t - state.first_t
             summary.vehicles[sysid] = {
-                "flight_s": round(span, 3), "ticks": state.ticks, "classified": state.classified,
+                "flight_s": round(span, 3), "ticks": state.ticks, "on_ground": state.on_ground,
+                "classified": state.classified,
                 "not_applicable": pipeline.applicability(state),
                 "events": [e.to_dict() for e in state.events]}
         return summary

@@ -3,9 +3,11 @@
 On the ground (disarmed; armed with the motors at spin-arm, below spin-min; landed at ground idle) the
 collective thrust u_z is near 0 and ground contact, not the model, holds the vehicle; in the first
 seconds of a spool-up the vehicle still stands while its attitude controller pushes against the ground.
-A tick is modelled when u_z is above THRUST_ON_FRACTION of the motors' full thrust and, if it was below
-that earlier, came back above it at least SETTLE_S ago; a stream that starts under thrust starts in the
-air. Identification fits only modelled ticks; detection must skip the same ones (one rule, this class).
+A tick is modelled when u_z is above a share of the motors' full thrust (the profile's airborne_thrust;
+THRUST_ON_FRACTION is what `quadfdi profile` proposes for ArduPilot) and, if it was below that earlier,
+came back above it at least SETTLE_S ago; a stream that starts under thrust starts in the air; a share of
+0 models every tick. Identification fits only modelled ticks; detection skips the same ones (one rule,
+this class).
 """
 
 from __future__ import annotations
@@ -28,8 +30,8 @@ class ThrustGate:
 
     __slots__ = ("threshold", "came_on", "was_on")
 
-    def __init__(self, full: float) -> None:
-        self.threshold = THRUST_ON_FRACTION * full
+    def __init__(self, full: float, fraction: float = THRUST_ON_FRACTION) -> None:
+        self.threshold = fraction * full if fraction > 0 else -math.inf
         self.came_on = -math.inf  # when the thrust last came on after being off
         self.was_on: bool | None = None  # None before the first tick with an input
 
@@ -37,7 +39,7 @@ class ThrustGate:
         """Whether the tick is modelled; a tick without the input (NaN) is not, and changes nothing."""
         if u_z != u_z:
             return False
-        on = bool(u_z > self.threshold)
+        on = bool(u_z > self.threshold)  # (always, with no threshold: came_on stays -inf)
         if on and self.was_on is False:
             self.came_on = t
         self.was_on = on

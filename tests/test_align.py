@@ -287,6 +287,8 @@ def test_altitude_sources(flight, source: AltitudeSource) -> None:
         msgs = _with_before_attitude(msgs, lambda k: mavlink.MAVLink_scaled_pressure_message(
             int(log.t[k] * 1000), 1013.25 * (1.0 - (200.0 + z[k]) / 44330.77) ** (1 / 0.190263), 0.0, 2000))
         z = z - z[0]
+    elif source is AltitudeSource.HIGHRES_IMU:  # the simulator's pressure_alt is Z: z above the first reading
+        z = z - z[0]
     others = [s.name for s in AltitudeSource if s is not source and s is not AltitudeSource.HIGHRES_IMU]
     _, ticks = _run(_without(msgs, *others), Aligner(VehicleProfile(altitude=source)))
     tol = {"atol": 5e-4} if source is AltitudeSource.GLOBAL_POSITION_INT else F32  # relative_alt is in mm
@@ -401,7 +403,8 @@ def test_ardupilots_highres_imu_magnetometer_scale_does_not_drop_the_imu(flight)
     aligner, ticks = _run(stream, Aligner(VehicleProfile(altitude=AltitudeSource.HIGHRES_IMU)))
     assert aligner.stats(1).invalid == 0
     np.testing.assert_allclose(_col(ticks, "accel"), log.accel, **F32)
-    np.testing.assert_allclose(_col(ticks, "y")[:, 0], log.y_meas[:, 0], **F32)  # pressure_alt, the barometer
+    z = log.y_meas[:, 0]
+    np.testing.assert_allclose(_col(ticks, "y")[:, 0], z - z[0], atol=1e-5)  # pressure_alt, the barometer
 
 
 def test_raw_imu_takes_the_profiles_scale(flight) -> None:
