@@ -7,8 +7,9 @@ The profile is taken, field by field, with this precedence:
         >  the settings recorded in the MCAP being replayed  >  the model directory's profile.json
         >  this project's simulator (VehicleProfile())
 
-The daemon records what it resolved as MCAP metadata (`settings`), so `quadfdi replay RUN.mcap`
-builds the very pipeline the live run had.
+The model is the one given, else (replaying a daemon's MCAP) the live run's model directory where it is
+still at hand, else the committed default. The daemon records what it resolved as MCAP metadata
+(`settings`), so `quadfdi replay RUN.mcap` builds the very pipeline the live run had.
 """
 
 from __future__ import annotations
@@ -65,7 +66,11 @@ def resolve(model: str | Path | None = None, profile_file: str | Path | None = N
             residuals_only: bool = False) -> Detector:
     """Load the model and resolve the profile (see the module's precedence). `options` holds the
     PROFILE_OPTIONS that were given (None: not given); `recorded` is a replayed run's `settings`;
-    `residuals_only` also takes an identified HW model without a classifier (Bundle.load)."""
+    `residuals_only` also takes an identified HW model without a classifier (Bundle.load). Without a
+    `model`, a replayed run's own model directory is used where it still exists."""
+    if model is None and recorded is not None and recorded.get("model", "default") != "default" \
+            and Path(recorded["model"]).is_dir():  # the live run's model, where it is still at hand
+        model = recorded["model"]
     bundle = Bundle.load(model, residuals_only)
     if profile_file is not None:
         profile = load(profile_file)
