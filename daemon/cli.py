@@ -227,7 +227,7 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
     """
     import numpy as np
 
-    from quadfdi.core.profile import load
+    from quadfdi.core.profile import Autopilot, load
     from quadfdi.models.errors import DataError
     from quadfdi.models.identify import identify_logs, identify_sim_paper
 
@@ -239,6 +239,7 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
         raise click.UsageError("--profile reads DATA: --sim-paper flies this project's simulator")
     check_folder_writable(out_dir)  # before the work, not after it
     progress = _progress("identify")
+    profile = None
     if sim_paper:
         report = identify_sim_paper(max_nfev=max_nfev, progress=progress)
     else:
@@ -261,8 +262,12 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
             raise DataError(f"{where}: {exc}") from None
     model_path, report_path = report.save(out_dir)
     progress(f"wrote {model_path}, {report_path} and the profile ({report.seconds:.1f} s)")
-    progress(f"{out_dir} holds the Hammerstein-Wiener model, not yet a detector: `quadfdi train --hw {out_dir} "
-             "--out MODEL` trains the classifier on it (with this project's simulated flights)")
+    if profile is None or profile.autopilot is Autopilot.QUADFDI:
+        progress(f"{out_dir} holds the Hammerstein-Wiener model, not yet a detector: `quadfdi train --hw {out_dir} "
+                 "--out MODEL` trains the classifier on it (with this project's simulated flights)")
+    else:
+        progress(f"{out_dir} holds the vehicle's Hammerstein-Wiener model and profile: `quadfdi replay LOG --model "
+                 f"{out_dir}` and the daemon run it as residuals only (no classifier for this vehicle yet)")
     click.echo(report.to_json() if as_json else report.table())
 
 
@@ -374,6 +379,9 @@ def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, basel
       quadfdi train --out paper/ --paper --json
       quadfdi identify flight.tlog --out hw/ && quadfdi train --hw hw/ --out mymodel/
     """
+    from quadfdi.core.profile import Autopilot
+    from quadfdi.models.bundle import Bundle
+    from quadfdi.models.errors import ModelFileError
     from quadfdi.models.hammerstein_wiener import HammersteinWiener
     from quadfdi.models.identify import MODEL_FILE
     from quadfdi.models.training import train as run_training
@@ -386,6 +394,11 @@ def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, basel
     hw = None
     if hw_path is not None:
         hw = HammersteinWiener.load(hw_path / MODEL_FILE if hw_path.is_dir() else hw_path)
+        identified = Bundle.load(hw_path, residuals_only=True).profile if hw_path.is_dir() else None
+        if identified is not None and identified.autopilot is not Autopilot.QUADFDI:
+            raise ModelFileError(f"{hw_path}: identified from the logs of an {identified.autopilot.value} vehicle; "
+                                 "--hw trains on this project's simulated flights, which that vehicle is not: "
+                                 "replay and the daemon run it as residuals only")
     if paper:
         report = train_paper(seed, say)
         with _writing_into(out_dir):

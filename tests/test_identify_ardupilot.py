@@ -199,3 +199,14 @@ def test_a_log_of_another_autopilot_needs_its_profile(tmp_path: Path) -> None:
     assert result.stderr.splitlines()[-1] == (
         f"quadfdi: error: {px4}: the autopilot is px4, whose profile cannot be proposed yet: "
         "give the vehicle's profile with --profile")
+
+
+def test_train_refuses_an_identified_model_of_another_autopilot(tmp_path: Path) -> None:
+    """`train --hw` trains on this project's simulated flights: an ArduPilot vehicle's HW model is not for it."""
+    (tlog,) = _sim_tlogs(tmp_path, 1, duration_s=60.0)
+    ardupilot = save(VehicleProfile(autopilot=Autopilot.ARDUPILOT), tmp_path / "ap.toml")
+    assert run("identify", str(tlog), "--out", str(tmp_path / "m"), "--max-nfev", "0",
+               "--profile", str(ardupilot)).exit_code == 0
+    result = run("train", "--hw", str(tmp_path / "m"), "--out", str(tmp_path / "t"))
+    assert result.exit_code == 2 and "identified from the logs of an ardupilot vehicle" in result.stderr
+    assert not (tmp_path / "t").exists()
