@@ -60,11 +60,13 @@ class ReplaySummary:
                 "damage": self.damage}
 
     def table(self) -> str:
-        """The summary as a small table: flight time, messages, ticks, faults found."""
-        lines = [f"{'sysid':>5}  {'flight s':>9}  {'ticks':>7}  {'classified':>10}  faults found"]
+        """The summary as a small table: flight time, ticks, those on the ground and those the model ran on
+        (residuals and, with a classifier, a class: the JSON's `classified`), faults found, messages."""
+        lines = [f"{'sysid':>5}  {'flight s':>9}  {'ticks':>7}  {'on ground':>9}  {'modelled':>8}  faults found"]
         for sysid, v in self.vehicles.items():
             found = ", ".join(f"{f} at {t:.1f} s" for s, f, t in self.faults_found() if s == sysid)
             status = found or ("none" if not v["not_applicable"] else f"model does not apply: {v['not_applicable']}")
-            lines.append(f"{sysid:>5}  {v['flight_s']:>9.1f}  {v['ticks']:>7}  {v['classified']:>10}  {status}")
+            lines.append(f"{sysid:>5}  {v['flight_s']:>9.1f}  {v['ticks']:>7}  {v['on_ground']:>9}  "
+                         f"{v['classified']:>8}  {status}")
         lines.append(f"{self.messages} messages in {self.wall_s:.2f} s")
         return "\n".join(lines)
