@@ -176,8 +176,9 @@ class VehicleProfile:
     def with_changes(self, **changes: Any) -> VehicleProfile:
         """A copy with fields changed (None values ignored); a new `frame` brings its motor table."""
         changes = {k: v for k, v in changes.items() if v is not None}
-        if "frame" in changes and "motors" not in changes:
-            changes["motors"] = motors_of(Frame(changes["frame"]))
+        if "frame" in changes and "motors" not in changes:  # the new frame's table, on the same servo channels
+            changes["motors"] = motors_of(Frame(changes["frame"]),
+                                          {i: m.output for i, m in enumerate(self.motors, 1)})
         return from_dict({**to_dict(self), **{k: _plain(v) for k, v in changes.items()}})
 
     @property

@@ -243,7 +243,11 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
     if sim_paper:
         report = identify_sim_paper(max_nfev=max_nfev, progress=progress)
     else:
-        profile = load(profile_path) if profile_path is not None else _surveyed_profile(data, progress)
+        if profile_path is not None:
+            profile = load(profile_path)
+            _check_autopilot(profile, data, profile_path)
+        else:
+            profile = _surveyed_profile(data, progress)
         progress("profile: guessed per log (this project's simulator)" if profile is None else
                  f"profile: {profile.autopilot}, {profile.frame}, inputs {profile.inputs_message}, "
                  f"altitude {profile.altitude_message}")
@@ -269,6 +273,19 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
         progress(f"{out_dir} holds the vehicle's Hammerstein-Wiener model and profile: `quadfdi replay LOG --model "
                  f"{out_dir}` and the daemon run it as residuals only (no classifier for this vehicle yet)")
     click.echo(report.to_json() if as_json else report.table())
+
+
+def _check_autopilot(profile: Any, data: tuple[Path, ...], path: Path) -> None:
+    """Refuse (one line) a --profile whose autopilot is not the one the logs' HEARTBEAT names: the model
+    would carry it, and then not apply to the vehicle it was identified from."""
+    from quadfdi.core.profile import ProfileError
+
+    from .survey import survey
+
+    found = survey(data).profile.autopilot
+    if found is not profile.autopilot:
+        raise ProfileError(f"{path}: autopilot {profile.autopilot.value}, but the logs' HEARTBEAT says {found.value}: "
+                           "the model would not apply to the vehicle it comes from (set autopilot in the profile)")
 
 
 def _surveyed_profile(data: tuple[Path, ...], progress: Callable[[str], None]) -> Any:
@@ -554,7 +571,8 @@ def config_check(file: Path) -> None:
 @main.command()
 @click.argument("flight", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path),
-              help="Model directory (default: the committed default model).")
+              help="Model directory (default: QUADFDI_MODEL or the config file's, else a replayed daemon MCAP's own, "
+                   "else the committed default model).")
 @click.option("--events", "events_path", type=click.Path(dir_okay=False, path_type=Path),
               help="Write the events as JSON lines here instead of stdout.")
 @click.option("--mcap", "mcap_path", metavar="PATH",
@@ -588,10 +606,10 @@ def replay(flight: Path, model_dir: Path | None, events_path: Path | None, mcap_
 
     if as_json and events_path is None:
         raise click.UsageError("--json prints the summary on stdout: give --events FILE for the events")
-    options = resolve_detector_options(options, config_path)
+    options = resolve_detector_options({**options, "model": model_dir}, config_path)
     source = open_source(flight)
     recorded = recorded_settings(source.metadata()) if isinstance(source, McapSource) else None
-    detector = resolve_detector(model_dir, options.pop("profile"), options, recorded, residuals_only=True)
+    detector = resolve_detector(options.pop("model"), options.pop("profile"), options, recorded, residuals_only=True)
     for line in detector.differences(recorded or {}) + detector.notices():
         click.echo(f"replay: {line}", err=True)
     if events_path is not None:  # both outputs checked before either is created

@@ -121,7 +121,8 @@ OPTIONS: tuple[Option, ...] = (
            "interface; use 127.0.0.1 to accept only this machine), udpout:HOST:PORT, or any other pymavlink "
            "connection string (tcp:HOST:PORT, a serial device /dev/ttyACM0,57600)."),
     Option("alerts", (), _texts, "Extra ground stations for alerts, udpout:HOST:PORT each."),
-    Option("reply", True, _flag, "Also send alerts back to where each vehicle's telemetry came from."),
+    Option("reply", True, _flag, "Also send alerts back to where each vehicle's telemetry came from (stream "
+           "requests go to the vehicle either way; --no-request-streams stops them)."),
     Option("request_streams", True, _flag, "Ask each vehicle's autopilot (MAV_CMD_SET_MESSAGE_INTERVAL) for the "
            "messages the detector needs at the model's rate, where they arrive slower; off: leave the vehicle's "
            "streams as they are (one shared with a ground station)."),
@@ -287,9 +288,9 @@ def resolve(flags: Mapping[str, Any], config: Path | None = None, env: Mapping[s
 
 def resolve_detector_options(flags: Mapping[str, Any], config: Path | None = None,
                              env: Mapping[str, str] | None = None) -> dict[str, Any]:
-    """The `profile` and PROFILE_OPTIONS values (None: not set) by the daemon's precedence, for the commands
+    """The `model`, `profile` and PROFILE_OPTIONS values (None: not set) by the daemon's precedence, for the commands
     that build a detector as the daemon does (replay): the same flags, variables and config file."""
-    return _layered([BY_NAME[name] for name in ("profile", *PROFILE_OPTIONS)], flags, config, env)[1]
+    return _layered([BY_NAME[name] for name in ("model", "profile", *PROFILE_OPTIONS)], flags, config, env)[1]
 
 
 def _layered(options: Sequence[Option], flags: Mapping[str, Any], config: Path | None,

@@ -26,7 +26,7 @@ import numpy as np
 from quadfdi.models.align import Aligner
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.decision import Event
-from quadfdi.models.pipeline import Pipeline, Reason, TickResult, VehicleState
+from quadfdi.models.pipeline import ON_GROUND, Pipeline, Reason, TickResult, VehicleState
 from quadfdi.models.replay import ReplaySummary
 from quadfdi.models.tick import Tick
 
@@ -170,14 +170,18 @@ class Monitor:
         self._tell(state, self._vehicle_t(sysid), self.watch.heartbeat(state, self._t_recv))
 
     def _tell(self, state: VehicleState, t: float, verdict: Verdict | None) -> None:
-        """Say a vehicle's new verdict (if any): a not-monitoring notice is repeated until monitoring starts."""
+        """Say a vehicle's new verdict (if any): a not-monitoring notice is repeated until monitoring starts,
+        except that the vehicle is on the ground, a normal state said once (INFO)."""
         if verdict is None:
             return
         sysid = verdict.sysid
-        if verdict.reason is None:
+        if verdict.reason is None or verdict.reason is ON_GROUND:
             if self.alerter is not None:
                 self.alerter.forget(sysid, NOT_MONITORING)
+        if verdict.reason is None:
             self._say(sysid, Severity.NOTICE, f"FDI: monitoring sys {sysid}", t)
+        elif verdict.reason is ON_GROUND:
+            self._say(sysid, Severity.INFO, f"FDI: not monitoring sys {sysid}: {verdict.reason.short}", t)
         else:
             self._say(sysid, Severity.NOTICE, f"FDI: not monitoring sys {sysid}: {verdict.reason.short}", t,
                       repeat=NOT_MONITORING)

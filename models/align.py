@@ -322,12 +322,16 @@ class Aligner:
     @staticmethod
     def _barometer_altitude(v: _Vehicle, m: Any) -> None:
         """HIGHRES_IMU.pressure_alt (m; ArduPilot sends it above sea level) -> altitude above the vehicle's
-        first reading since boot, as the other sources are relative to home: a site's elevation is no input."""
+        first calibrated reading since boot, as the other sources are relative to home: a site's elevation
+        is no input."""
         z = m.pressure_alt
         if not -_MAX_ALT <= z <= _MAX_ALT:
             v.stats.invalid += 1
             return
         if v.p0 != v.p0:
+            if z == 0.0:  # ArduPilot sends exactly 0 until the barometer is calibrated (~20 s after boot): ground
+                v.alt.set(0.0)
+                return
             v.p0 = z
         v.alt.set(z - v.p0)
 

@@ -55,10 +55,18 @@ class Detector:
                 "raised"]
 
     def differences(self, recorded: Mapping[str, Any]) -> list[str]:
-        """How this detector differs from recorded settings (e.g. another model than the live run's)."""
+        """How this detector differs from a live run's recorded settings (another model, profile fields
+        changed by an option): the replay's events may then differ from the live run's."""
+        lines = []
         if recorded.get("model_digest") not in (None, self.bundle.digest):
-            return [f"recorded with model {recorded.get('model')}, replayed with {self.model}: events may differ"]
-        return []
+            lines.append(f"recorded with model {recorded.get('model')}, replayed with {self.model}: events may differ")
+        if "profile" in recorded:
+            mine, theirs = to_dict(self.profile), recorded["profile"]
+            changed = [k for k in mine if k != "format" and k in theirs and mine[k] != theirs[k]]
+            if changed:
+                lines.append(f"replayed with other settings than the live run's ({', '.join(changed)}): events "
+                             "may differ")
+        return lines
 
 
 def resolve(model: str | Path | None = None, profile_file: str | Path | None = None,
@@ -82,7 +90,7 @@ def resolve(model: str | Path | None = None, profile_file: str | Path | None = N
     unknown = sorted(set(given) - set(PROFILE_OPTIONS))
     if unknown:
         raise ProfileError(f"not a profile option: {unknown[0]}")
-    return Detector(bundle, profile.with_changes(**given), "default" if model is None else str(model))
+    return Detector(bundle, profile.with_changes(**given), "default" if model is None else str(Path(model).resolve()))
 
 
 def recorded_settings(metadata: Mapping[str, Mapping[str, str]]) -> dict[str, Any] | None:
@@ -97,6 +105,9 @@ def recorded_settings(metadata: Mapping[str, Mapping[str, str]]) -> dict[str, An
     if not isinstance(settings, dict) or settings.get("format") != SETTINGS_FORMAT:
         raise ProfileError(f"the settings recorded in the log are of another format "
                            f"({settings.get('format') if isinstance(settings, dict) else settings!r})")
+    for key, kinds in (("model", str), ("model_digest", str | None), ("profile", dict)):
+        if not isinstance(settings.get(key), kinds):
+            raise ProfileError(f"the settings recorded in the log are damaged: {key} is {settings.get(key)!r}")
     return settings
 
 

@@ -414,3 +414,18 @@ def test_raw_imu_takes_the_profiles_scale(flight) -> None:
         int(log.t[k] * 1e6), *(int(v) for v in counts[k]), 0, 0, 0, 0, 0, 0))
     _, ticks = _run(stream, Aligner(VehicleProfile(raw_imu_scale=0.01)))
     np.testing.assert_allclose(_col(ticks, "accel"), counts * 0.01, rtol=1e-12)
+
+
+def test_the_barometer_is_taken_from_its_first_calibrated_reading(flight) -> None:
+    """ArduPilot's HIGHRES_IMU.pressure_alt is above sea level, and exactly 0 until its barometer is calibrated:
+    z is 0 until then, and above the first calibrated reading after (no step of the site's elevation)."""
+    log, msgs = flight
+    z = log.y_meas[:, 0]
+    imu = [m for m in msgs if m.get_type() == "HIGHRES_IMU"]
+    site = 1580.0
+    stream = [_with(m, pressure_alt=0.0 if k < 20 else site + m.pressure_alt) for k, m in enumerate(imu)]
+    by_id = {id(m): s for m, s in zip(imu, stream, strict=True)}
+    _, ticks = _run([by_id.get(id(m), m) for m in msgs], Aligner(VehicleProfile(altitude=AltitudeSource.HIGHRES_IMU)))
+    got = _col(ticks, "y")[:, 0]
+    np.testing.assert_array_equal(got[:20], 0.0)
+    np.testing.assert_allclose(got[20:], z[20:] - z[20], atol=2e-4)  # float32 of 1580 m: ~0.1 mm

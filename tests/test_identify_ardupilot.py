@@ -203,10 +203,22 @@ def test_a_log_of_another_autopilot_needs_its_profile(tmp_path: Path) -> None:
 
 def test_train_refuses_an_identified_model_of_another_autopilot(tmp_path: Path) -> None:
     """`train --hw` trains on this project's simulated flights: an ArduPilot vehicle's HW model is not for it."""
-    (tlog,) = _sim_tlogs(tmp_path, 1, duration_s=60.0)
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    log = simulate(scenario(duration_s=60.0, seed=1, reference=QUICK_REFERENCES["paper"]))
+    tlog = write(messages(log, lambda t, msg: (heartbeat(msg.type, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA),)
+                          if msg.get_type() == "HEARTBEAT" else (msg,)), tmp_path / "ap.tlog")
     ardupilot = save(VehicleProfile(autopilot=Autopilot.ARDUPILOT), tmp_path / "ap.toml")
     assert run("identify", str(tlog), "--out", str(tmp_path / "m"), "--max-nfev", "0",
                "--profile", str(ardupilot)).exit_code == 0
     result = run("train", "--hw", str(tmp_path / "m"), "--out", str(tmp_path / "t"))
     assert result.exit_code == 2 and "identified from the logs of an ardupilot vehicle" in result.stderr
     assert not (tmp_path / "t").exists()
+
+
+def test_identify_refuses_a_profile_of_another_autopilot_than_the_logs(tmp_path: Path) -> None:
+    (tlog,) = _sim_tlogs(tmp_path, 1, duration_s=30.0)
+    ardupilot = save(VehicleProfile(autopilot=Autopilot.ARDUPILOT), tmp_path / "ap.toml")
+    result = run("identify", str(tlog), "--out", str(tmp_path / "m"), "--profile", str(ardupilot))
+    assert result.exit_code == 2 and "autopilot ardupilot, but the logs' HEARTBEAT says quadfdi" in result.stderr
+    assert not (tmp_path / "m").exists()

@@ -169,3 +169,22 @@ def test_the_daemon_says_it_once_on_stderr_and_to_the_ground_station(flight: Fli
     lines = [line for line in err.getvalue().splitlines() if "monitoring" in line]
     assert lines == ["quadfdi daemon: not monitoring sys 1: model does not apply: "
                      "no control inputs (SERVO_OUTPUT_RAW) at the tick rate"]
+
+
+def test_a_vehicle_on_the_ground_is_said_once_and_monitored_after_takeoff(flight: FlightLog) -> None:
+    """Under a profile with a ground thrust (ArduPilot's, from `quadfdi profile`), a vehicle whose motors idle is
+    on the ground: a normal state, said once at INFO and not repeated like a failure; in the air it is watched."""
+    from quadfdi.core.profile import VehicleProfile
+    from quadfdi.models.align import Aligner
+
+    def idle_until_20_s(t: float, msg):
+        if msg.get_type() == "ACTUATOR_CONTROL_TARGET" and t < 20.0:
+            msg.controls = [0.0] * 8  # no thrust, no moments: the motors idle
+        return (msg,)
+
+    profile = VehicleProfile(airborne_thrust=0.025)
+    mon, said = _live(messages(flight, idle_until_20_s), repeat_s=5.0, aligner=Aligner(profile))
+    on_ground = (1, mavlink.MAV_SEVERITY_INFO, "FDI: not monitoring sys 1: on the ground")
+    assert [text for _, text in said] == [on_ground, MONITORING]
+    assert 5.0 <= said[0][0] <= 6.1 and 28.0 <= said[1][0] <= 31.0  # 2 s settling and the warm-up after 20 s
+    assert mon.pipeline.vehicles[1].on_ground >= 200 and mon.pipeline.vehicles[1].events == []
