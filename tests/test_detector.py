@@ -36,8 +36,20 @@ def test_a_replayed_runs_model_is_used_where_it_is_still_at_hand(tmp_path: Path)
         "recorded with model elsewhere/, replayed with default: events may differ"]
 
 
+def test_a_replay_with_other_settings_than_the_recorded_says_which() -> None:
+    recorded = _recorded(gap_s=2.0)
+    assert resolve(recorded=recorded).differences(recorded) == []
+    changed = resolve(options={"gap_s": 3.0, "frame": "x"}, recorded=recorded)
+    assert changed.differences(recorded) == [
+        "replayed with other settings than the live run's (frame, motors, gap_s): events may differ"]
+
+
 @pytest.mark.parametrize(("metadata", "message"), [
     ({"quadfdi.detector": {"settings": "{"}}, "not valid JSON"),
+    ({"quadfdi.detector": {"settings": '{"format": "quadfdi-detector/1", "model": 5, "profile": {}}'}},
+     "damaged: model is 5"),
+    ({"quadfdi.detector": {"settings": '{"format": "quadfdi-detector/1", "model": "m", "profile": []}'}},
+     "damaged: profile is"),
     ({"quadfdi.detector": {"settings": '{"format": "quadfdi-detector/9"}'}}, "of another format"),
 ])
 def test_bad_recorded_settings_are_one_line(metadata: dict, message: str) -> None:

@@ -46,6 +46,8 @@ def test_the_ardupilot_frames_follow_ap_motors_matrix() -> None:
 def test_changing_the_frame_brings_its_motors() -> None:
     assert VehicleProfile().with_changes(frame="x").motors == motors_of(Frame.X)
     assert VehicleProfile().with_changes(frame=None, gap_s=3.0) == VehicleProfile(gap_s=3.0)
+    wired = VehicleProfile.of_frame(Frame.X).with_changes(motors=motors_of(Frame.X, {1: 5, 2: 6, 3: 7, 4: 8}))
+    assert [m.output for m in wired.with_changes(frame="h").motors] == [5, 6, 7, 8]  # the servo channels stay
 
 
 @pytest.mark.parametrize(("change", "message"), [
