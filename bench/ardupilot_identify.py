@@ -5,8 +5,8 @@ Reproduces the tables of docs/RESULTS.md ("ArduPilot: identification"):
 1. Our simulator (`quadfdi identify --sim-paper`: the residual RMS on its noisy, windy validation flight)
    beside ArduPilot (`identify_logs` on ../shared/sitl-logs/healthy, the split of `quadfdi identify`:
    h03, h06, h09 validate), per channel: the 0.3 s-ahead residual RMS and %Fit on the validation flights,
-   for each altitude source (HIGHRES_IMU.pressure_alt: the barometer, AMSL; SCALED_PRESSURE against its
-   first reading: barometer 1 above the ground; GLOBAL_POSITION_INT.relative_alt: the EKF).
+   for each altitude source (HIGHRES_IMU.pressure_alt: the primary barometer, against its first calibrated
+   reading; SCALED_PRESSURE against its first reading: barometer 1; GLOBAL_POSITION_INT.relative_alt: the EKF).
 2. Per altitude source (the barometer, the EKF), on the z-fault flights (truth files give the onset and end;
    used here only): how far the z residuals (Z_FEATURES) stand out after onset against the healthy spread (p99.9 of
    |residual| on the healthy validation flights' modelled ticks): the peak ratio within 30 s after onset,
