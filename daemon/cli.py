@@ -512,7 +512,7 @@ def daemon(config_path: Path | None, **flags: Any) -> None:
     """
     from .config import resolve
     from .mcap_log import check_mcap_target
-    from .service import run_daemon
+    from .service import DaemonStats, run_daemon
 
     cfg, _ = resolve(flags, config_path)
     if cfg.events is not None:  # both outputs checked before either is created
@@ -526,9 +526,13 @@ def daemon(config_path: Path | None, **flags: Any) -> None:
         click.echo(f"daemon: model loaded, listening on {link.describe()}"
                    + (f", alerts also to {', '.join(cfg.alerts)}" if cfg.alerts else ""), err=True)
 
+    stats = DaemonStats()
     try:
         with _ctrl_c_stops(stop) as pressed:
-            stats = run_daemon(cfg, stop=stop, on_ready=ready)
+            run_daemon(cfg, stop=stop, on_ready=ready, stats=stats)
+    except KeyboardInterrupt:  # a second Ctrl-C: the MCAP was finished on the way out all the same
+        _run().wrote(stats.mcap, cfg.events)
+        raise
     finally:
         signal.signal(signal.SIGTERM, previous)
     done = f"after {stats.messages} messages, {len(stats.events)} events"

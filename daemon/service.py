@@ -53,7 +53,8 @@ class DaemonStats:
 
 def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: TextIO | None = None,
                err: TextIO | None = None, on_ready: Callable[[Link], None] | None = None,
-               notifier: Notifier | None = None, link: Link | None = None) -> DaemonStats:
+               notifier: Notifier | None = None, link: Link | None = None,
+               stats: DaemonStats | None = None) -> DaemonStats:
     """Load the model, bind the link, then monitor until `stop` is set (or Ctrl-C). An already open
     `link` is used instead of opening cfg.listen (and left open: its opener closes it). Under systemd
     (`notifier`, default from the environment) READY=1 follows the model load, kernel compilation
@@ -68,7 +69,7 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
     signer = None
     if cfg.signing_key is not None:
         signer = Signer(load_key(cfg.signing_key), cfg.state_dir or _systemd_state_dir())
-    stats = DaemonStats()
+    stats = stats or DaemonStats()  # (the caller's, filled as the run goes: what a second Ctrl-C leaves)
     with contextlib.ExitStack() as resources:  # whatever was opened is closed, however we leave
         # the sockets first: a taken port or a bad --alerts leaves no file behind
         if link is None:

@@ -256,3 +256,22 @@ def test_a_group_without_its_subcommand_shows_its_help() -> None:
 
     result = CliRunner().invoke(main, ["config"], prog_name="quadfdi")
     assert "quadfdi: error" not in result.output and result.output.startswith("Usage: quadfdi config")
+
+
+def test_a_second_ctrl_c_in_the_daemon_still_names_the_mcap_it_finished(tmp_path: Path,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """The second Ctrl-C aborts the daemon's way out, which still finishes the MCAP: the line names it."""
+    from click.testing import CliRunner
+
+    import quadfdi.daemon.cli as cli
+    from quadfdi.daemon import service
+
+    def logging_then_second_ctrl_c(cfg: object, *, stats: service.DaemonStats, **_kwargs: object) -> None:
+        stats.mcap = str(tmp_path / "run.mcap")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(service, "run_daemon", logging_then_second_ctrl_c)  # imported by the command when run
+    result = CliRunner().invoke(cli.main, ["daemon", "--listen", "udpin:127.0.0.1:0", "--mcap",
+                                           str(tmp_path / "run.mcap")])
+    assert result.exit_code == 130, result.output
+    assert result.stderr.splitlines()[-1] == f"daemon: interrupted; wrote {tmp_path / 'run.mcap'}"
