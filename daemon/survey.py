@@ -467,11 +467,12 @@ def _uses(profile: VehicleProfile) -> dict[str, str]:
 def _needs(autopilot: Autopilot, params: dict[str, float], rates: dict[str, float], uses: dict[str, str],
            rate_hz: float) -> list[str]:
     """A note for each message the model needs that is missing or slower than its rate."""
-    notes = []
+    notes, noted = [], set()
     for role, name in uses.items():
         hz = rates.get(name, 0.0)
-        if hz >= INPUT_RATE_FRACTION * rate_hz:
+        if hz >= INPUT_RATE_FRACTION * rate_hz or name in noted:  # (one note for a message with two uses)
             continue
+        noted.add(name)
         what = f"no {name}" if hz == 0 else f"{name} at {hz:.2g} Hz"
         if role == "imu" and hz == 0:
             what = f"no IMU ({', '.join(IMU_MESSAGES)})"

@@ -266,3 +266,24 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path: Path, args: list[str], messa
     assert code == 2 and out == ""
     assert err.startswith(f"quadfdi: error: {message.format(**fill)}") and err.count("\n") == 1, err
     assert not (tmp_path / "no").exists()
+
+
+def test_a_slow_message_with_two_uses_gets_one_note(tmp_path: Path) -> None:
+    """ArduPilot's HIGHRES_IMU gives both the barometer altitude and the IMU: too slow, it is said once."""
+    count = [0]
+
+    def ardupilot_with_slow_highres_imu(t: float, msg: Any) -> Iterable[Any]:
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            return (decoded(mavlink.MAVLink_heartbeat_message(msg.type, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                              msg.base_mode, 0, msg.system_status, 3)),)
+        if kind == "ALTITUDE":
+            return ()
+        if kind == "HIGHRES_IMU":
+            count[0] += 1
+            return (msg,) if count[0] % 3 == 0 else ()
+        return (msg,)
+
+    found = survey([_sim_log(tmp_path / "ap.tlog", ardupilot_with_slow_highres_imu)])
+    assert found.uses["altitude"] == found.uses["imu"] == "HIGHRES_IMU"
+    assert len([n for n in found.notes if n.startswith("HIGHRES_IMU at")]) == 1, found.notes
