@@ -29,7 +29,7 @@ from quadfdi.core.profile import Autopilot, VehicleProfile
 from .align import Aligner
 from .bundle import Bundle
 from .decision import Decider, DecisionRule, Event
-from .residuals import FEATURES, ModelArrays, ResidualGenerator
+from .residuals import FEATURES, HW_HORIZONS, ModelArrays, ResidualGenerator
 from .thrust_gate import ThrustGate, full_thrust
 from .tick import Tick
 
@@ -278,10 +278,20 @@ class Pipeline:
         """The state of vehicle `sysid`, created on its first tick or HEARTBEAT."""
         state = self.vehicles.get(sysid)
         if state is None:
-            state = self.vehicles[sysid] = VehicleState(ResidualGenerator(self.model), Decider(self.rule, sysid),
+            state = self.vehicles[sysid] = VehicleState(self._residual_generator(), Decider(self.rule, sysid),
                                                         model_autopilots=self.autopilots,
                                                         gate=None if self._gate is None else ThrustGate(*self._gate))
         return state
+
+    def _residual_generator(self) -> ResidualGenerator:
+        """A vehicle's residual generator. Without a classifier only the shortest-horizon HW residuals are
+        used (a residuals-only model): they are defined once their own window is full (about 1.5 s
+        rather than the 7 s every feature needs), so they start that much sooner after each start."""
+        residuals = ResidualGenerator(self.model)
+        if self.bundle.mlp is None:
+            nfit, ahead, _, _ = HW_HORIZONS[0].samples(self.model.rate_hz)
+            residuals.need = nfit + ahead + 2  # as history_needed counts the HW horizon's ticks
+        return residuals
 
     def _heartbeat(self, msg: Any) -> VehicleState | None:
         """A HEARTBEAT says what the vehicle is when it comes from its autopilot: component

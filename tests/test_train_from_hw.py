@@ -6,8 +6,10 @@ import json
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from conftest import scenario
 from quadfdi.daemon.cli import main
@@ -72,3 +74,26 @@ def test_train_refuses_a_missing_or_foreign_hw_model(tmp_path: Path) -> None:
         result = CliRunner().invoke(main, ["train", "--hw", str(path), "--out", str(tmp_path / "m")])
         assert result.exit_code == 2 and fragment in result.stderr and "Traceback" not in result.output
         assert not (tmp_path / "m").exists()
+
+
+def test_a_residuals_only_model_starts_its_residuals_once_their_own_window_is_full(identified: Path) -> None:
+    """Without a classifier only the 0.3 s HW residuals are used: they come from the tick their 1.3 s window is
+    full, not after the 7 s every feature needs, and equal the full generator's wherever both are defined."""
+    from quadfdi.models.pipeline import Pipeline
+    from quadfdi.models.residuals import ResidualGenerator
+    from quadfdi.sim.telemetry import flight_packets
+
+    bundle = Bundle.load(identified, residuals_only=True)
+    quick, full = Pipeline(bundle), Pipeline(bundle)
+    full._residual_generator = lambda: ResidualGenerator(full.model)  # every feature's warm-up
+    parser = mavlink.MAVLink(None)
+    got: dict[str, dict[float, object]] = {"quick": {}, "full": {}}
+    for packet in flight_packets(simulate(scenario(duration_s=20, seed=5))):
+        for msg in parser.parse_buffer(packet.data) or ():
+            for name, pipeline in (("quick", quick), ("full", full)):
+                for tick in pipeline.feed(msg).ticks:
+                    if tick.residual is not None:
+                        got[name][tick.tick.t] = tick.residual
+    first_quick, first_full = min(got["quick"]), min(got["full"])
+    assert first_quick <= 1.6 and first_full >= 7.0
+    assert all(np.array_equal(got["quick"][t], r) for t, r in got["full"].items())
