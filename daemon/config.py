@@ -25,7 +25,8 @@ from typing import Any
 
 from quadfdi.core.connection import port_problem
 from quadfdi.core.errors import QuadfdiError
-from quadfdi.core.profile import PROFILE_OPTIONS, AltitudeSource, Frame, InputSource
+from quadfdi.core.profile import PROFILE_OPTIONS, AltitudeSource, Frame, InputSource, ProfileError
+from quadfdi.core.profile import load as load_profile
 
 from .udp import Endpoint, LinkError, alert_endpoint, is_udp
 
@@ -248,14 +249,21 @@ def read_file(path: Path) -> dict[str, Any]:
 
 
 def check_file(path: Path) -> list[str]:
-    """Every problem of a config file, one line each (empty: the file is valid): each value's, and
-    what the daemon would refuse of the file's values over the defaults (`validate`)."""
+    """Every problem of a config file, one line each (empty: the file is valid): each value's, what
+    the daemon would refuse of the file's values over the defaults (`validate`), and a vehicle
+    profile file that cannot be read."""
     try:
         values, problems = _file_values(path, read_file(path))
     except ConfigError as exc:
         return [str(exc)]
     cfg = DaemonConfig(**{o.name: values.get(o.name, o.default) for o in OPTIONS})
-    return problems + [f"config {path}: {text}" for _, text in validate(cfg)]
+    problems += [f"config {path}: {text}" for _, text in validate(cfg)]
+    if cfg.profile is not None:  # the vehicle profile it names is read as the daemon would read it
+        try:
+            load_profile(cfg.profile)
+        except ProfileError as exc:
+            problems.append(f"config {path}: profile: {exc}")
+    return problems
 
 
 def _file_values(path: Path, table: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:

@@ -149,3 +149,16 @@ def test_a_problem_of_the_values_together_names_where_the_value_came_from(tmp_pa
         resolve({}, None, {"QUADFDI_ALERTS": "udpin:1.2.3.4:5"})
     with pytest.raises(ConfigError, match="^listen = 'udp:x': .* \\(and 1 more\\)$"):
         DaemonConfig.defaults(listen="udp:x", alerts=["tcp:1.2.3.4:5"])
+
+
+def test_config_check_reads_the_vehicle_profile_it_names(tmp_path: Path) -> None:
+    missing = tmp_path / "gone.toml"
+    path = tmp_path / "c.toml"
+    path.write_text(LISTEN + f'profile = "{missing}"\n', encoding="utf-8")
+    assert check_file(path) == [f"config {path}: profile: {missing}: no such file"]
+    missing.write_text('frame = "hexa"\n')
+    (problem,) = check_file(path)
+    assert problem.startswith(f"config {path}: profile: {missing}: frame must be one of plus")
+    assert _daemon_refusal(path) is not None  # the daemon refuses it too
+    missing.write_text('frame = "x"\n')
+    assert check_file(path) == []
