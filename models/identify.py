@@ -33,8 +33,10 @@ from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
 from .errors import DataError
 from .flight import Flight
 from .hammerstein_wiener import HammersteinWiener, check_identifiable, fit_percent
+from .pipeline import decimated
 from .residuals import HW_HORIZONS, ModelArrays, flight_features, horizon_prediction
 from .thrust_gate import THRUST_ON_FRACTION, ThrustGate, full_thrust
+from .tick import Tick
 
 #: The paper's Table 1: free-run %Fit (estimation, validation) per output.
 PAPER_FIT: dict[str, tuple[float, float]] = {
@@ -238,27 +240,15 @@ def identify_sim_paper(max_nfev: int = 60, duration_s: float = PAPER_DURATION_S,
 
 
 def decimate(flight: Flight, rate_hz: float) -> Flight:
-    """The flight at `rate_hz` as the detection pipeline takes it (models.pipeline, Pipeline.tick): a tick
-    is taken once 0.9 periods have passed since the last one taken (and at every reset), and carries the
-    means of the inputs, gyro and accelerometer over the ticks since then; a slower flight is unchanged."""
+    """The flight at `rate_hz` as the detection pipeline takes it (models.pipeline.decimated: a tick once
+    0.9 periods have passed since the last one taken, and at every reset, with the means of the inputs,
+    gyro and accelerometer over the ticks since then); a slower flight is unchanged."""
     if flight.n < 2 or flight.rate_hz < 1.1 * rate_hz:
         return flight
-    taken, bounds, last, first = [], [], math.nan, 0
-    for k in range(flight.n):
-        if flight.reset[k]:
-            last, first = math.nan, k
-        elif flight.t[k] - last < 0.9 / rate_hz:
-            continue
-        taken.append(k)
-        bounds.append((first, k + 1))
-        last, first = flight.t[k], k + 1
-
-    def means(a: np.ndarray) -> np.ndarray:
-        return np.array([a[lo:hi].mean(axis=0) for lo, hi in bounds])
-
-    keep = np.array(taken)
-    return Flight(flight.t[keep], flight.y[keep], means(flight.gyro), means(flight.accel), means(flight.u),
-                  flight.reset[keep])
+    ticks = (Tick(0, float(t), y, g, a, u, bool(r))
+             for t, y, g, a, u, r in zip(flight.t, flight.y, flight.gyro, flight.accel, flight.u, flight.reset,
+                                         strict=True))
+    return Flight.from_ticks(decimated(ticks, 1.0 / rate_hz))
 
 
 def modelled(flight: Flight, full: float, fraction: float = THRUST_ON_FRACTION) -> np.ndarray:

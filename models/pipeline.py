@@ -178,6 +178,28 @@ class VehicleState:
         return UNCLASSIFIED if n.classified == 0 else None
 
 
+#: A tick is taken at the model rate once this share of the model's period has passed since the last one taken.
+TAKE_FRACTION = 0.9
+
+
+def decimated(ticks: Iterable[Tick], period: float) -> list[Tick]:
+    """Offline, the ticks of one vehicle that Pipeline.tick takes at the model's `period`, each with its
+    interval's means (identification fits what detection will see); held ticks are not dropped here."""
+    taken: list[Tick] = []
+    pending, last_t = None, None
+    for tick in ticks:
+        if tick.reset:
+            pending = None
+        elif last_t is not None and tick.t - last_t < TAKE_FRACTION * period:
+            pending = _accumulate(pending, tick)
+            continue
+        if pending is not None:
+            tick, pending = _interval_mean(_accumulate(pending, tick), tick), None
+        taken.append(tick)
+        last_t = tick.t
+    return taken
+
+
 def _accumulate(pending: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None,
                 tick: Tick) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     """Add a tick's interval means (inputs, gyro, accelerometer) to the running sums."""
@@ -310,7 +332,7 @@ class Pipeline:
         state = self._vehicle(tick.sysid)
         if tick.reset:
             state.pending = None
-        if state.last_t is not None and not tick.reset and tick.t - state.last_t < 0.9 * self.period:
+        if state.last_t is not None and not tick.reset and tick.t - state.last_t < TAKE_FRACTION * self.period:
             state.pending = _accumulate(state.pending, tick)
             return None
         if tick.held and not tick.reset and state.last_t is not None and state.pending is None:
