@@ -174,17 +174,16 @@ class Monitor:
         except that the vehicle is on the ground, a normal state said once (INFO)."""
         if verdict is None:
             return
-        sysid = verdict.sysid
-        if verdict.reason is None or verdict.reason is ON_GROUND:
-            if self.alerter is not None:
-                self.alerter.forget(sysid, NOT_MONITORING)
-        if verdict.reason is None:
+        sysid, reason = verdict.sysid, verdict.reason
+        repeated = reason is not None and reason is not ON_GROUND
+        if not repeated and self.alerter is not None:
+            self.alerter.forget(sysid, NOT_MONITORING)
+        if reason is None:
             self._say(sysid, Severity.NOTICE, f"FDI: monitoring sys {sysid}", t)
-        elif verdict.reason is ON_GROUND:
-            self._say(sysid, Severity.INFO, f"FDI: not monitoring sys {sysid}: {verdict.reason.short}", t)
         else:
-            self._say(sysid, Severity.NOTICE, f"FDI: not monitoring sys {sysid}: {verdict.reason.short}", t,
-                      repeat=NOT_MONITORING)
+            self._say(sysid, Severity.NOTICE if repeated else Severity.INFO,
+                      f"FDI: not monitoring sys {sysid}: {reason.short}", t,
+                      repeat=NOT_MONITORING if repeated else None)
         self._write_state(state, t)
         if self.on_monitoring is not None:
             self.on_monitoring(sysid, verdict.reason)
