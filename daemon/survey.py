@@ -46,7 +46,7 @@ from quadfdi.core.profile import (
     to_dict,
 )
 from quadfdi.models.errors import DataError
-from quadfdi.models.pipeline import VEHICLE_TYPES, vehicle_type_name
+from quadfdi.models.pipeline import AUTOPILOTS, VEHICLE_TYPES, autopilot_name, vehicle_type_name
 from quadfdi.models.thrust_gate import THRUST_ON_FRACTION
 
 from .sources import INPUT_RATE_FRACTION, open_source
@@ -91,8 +91,8 @@ _DSHOT_TYPES = range(4, 8)  # MOT_PWM_TYPE DShot150 .. DShot1200: the PWM range 
 #: Parameters any ArduPilot vehicle's parameter download has (one of): without them the frame is not known.
 _DOWNLOADED = ("FRAME_CLASS", "FRAME", "FRAME_CONFIG", "Q_FRAME_CLASS", "SERVO1_FUNCTION", "RC3_MIN", "MOT_PWM_MIN")
 _MOTOR_FUNCTIONS = {32 + n: n for n in range(1, 5)}  # SERVOn_FUNCTION 33..36 = motor 1..4
-_AUTOPILOTS = {mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: Autopilot.ARDUPILOT, mavlink.MAV_AUTOPILOT_PX4: Autopilot.PX4,
-               mavlink.MAV_AUTOPILOT_GENERIC: Autopilot.QUADFDI}
+#: MAV_AUTOPILOT -> the profile's autopilot: the pipeline's table (AUTOPILOTS) read the other way.
+_AUTOPILOTS = {code: autopilot for autopilot, codes in AUTOPILOTS.items() for code in codes or ()}
 _ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 _AUTOPILOT_COMPONENT = 1
 
@@ -304,8 +304,7 @@ def _autopilot(vehicle: _Vehicle, notes: list[str]) -> Autopilot:
         return Autopilot.OTHER
     compid, mav_type, code = vehicle.heartbeat
     autopilot = _AUTOPILOTS.get(code, Autopilot.OTHER)
-    entry = mavlink.enums["MAV_AUTOPILOT"].get(code)
-    name = str(code) if entry is None else entry.name.removeprefix("MAV_AUTOPILOT_")
+    name = autopilot_name(code)
     if autopilot is Autopilot.QUADFDI:
         notes.append("HEARTBEAT autopilot GENERIC: taken as this project's simulator, which sends that")
     elif autopilot is Autopilot.OTHER:
