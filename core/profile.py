@@ -21,6 +21,8 @@ from typing import Any
 from .errors import QuadfdiError, unreadable
 
 FORMAT = "quadfdi-profile/1"
+#: The STATUSTEXT phrases by which ArduPilot's EKF says it reset its yaw or switched its lane (core).
+ARDUPILOT_RESETS = ("yaw alignment complete", "yaw aligned", "yaw reset", "lane switch", "primary changed")
 #: The profile fields an option (flag, QUADFDI_* variable, config key) may set on any command.
 PROFILE_OPTIONS = ("altitude", "inputs", "frame", "gap_s", "stale_s")
 
@@ -166,6 +168,10 @@ class VehicleProfile:
     airborne_thrust: float = 0.0
     gap_s: float = 1.0  # a telemetry gap longer than this restarts the model state
     stale_s: float = 1.0  # altitude, inputs or IMU held longer than this count as missing
+    #: Phrases (case-insensitive) of the autopilot's STATUSTEXTs that say its estimator reset an angle or the
+    #: height (an in-flight yaw alignment, a lane switch): the model's history restarts there, for the jump that
+    #: follows is the estimator's own, not a sensor fault.
+    estimator_resets: tuple[str, ...] = ()
 
     @classmethod
     def of_frame(cls, frame: Frame | str, **changes: Any) -> VehicleProfile:
@@ -180,6 +186,12 @@ class VehicleProfile:
             changes["motors"] = motors_of(Frame(changes["frame"]),
                                           {i: m.output for i, m in enumerate(self.motors, 1)})
         return from_dict({**to_dict(self), **{k: _plain(v) for k, v in changes.items()}})
+
+    @property
+    def body_rates(self) -> bool:
+        """Whether ATTITUDE's rollspeed/pitchspeed/yawspeed are body rates (every real autopilot) rather than
+        the Euler angle rates this project's simulator reports (it flies the paper's small-angle kinematics)."""
+        return self.autopilot is not Autopilot.QUADFDI
 
     @property
     def inputs_message(self) -> str:
@@ -202,6 +214,8 @@ def _plain(value: Any) -> Any:
         return [asdict(m) for m in value]
     if isinstance(value, ThrustCurve):
         return asdict(value)
+    if isinstance(value, tuple):
+        return list(value)
     return value
 
 
@@ -242,6 +256,11 @@ def from_dict(data: Any, where: str = "profile") -> VehicleProfile:
     for key, (low, high) in _NUMBERS.items():
         if key in data:
             values[key] = _number(data[key], f"{where}: {key}", low, high)
+    if "estimator_resets" in data:
+        texts = data["estimator_resets"]
+        if not isinstance(texts, list | tuple) or not all(isinstance(x, str) and x.strip() for x in texts):
+            raise ProfileError(f"{where}: estimator_resets must be a list of non-empty phrases, got {texts!r}")
+        values["estimator_resets"] = tuple(x.strip().lower() for x in texts)
     if "thrust" in data:
         values["thrust"] = _thrust(data["thrust"], where)
     if "motors" in data:

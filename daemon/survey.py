@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quadfdi.core.profile import (
     ARDUPILOT_QUAD_TYPES,
+    ARDUPILOT_RESETS,
     AltitudeSource,
     Autopilot,
     Frame,
@@ -340,7 +341,8 @@ def _profile(autopilot: Autopilot, vehicle: _Vehicle, rates: dict[str, float], r
         else _assumed_vehicle(autopilot, notes)
     return VehicleProfile(autopilot=autopilot, altitude=altitude, inputs=inputs, imu=imu, frame=frame,
                           motors=motors_of(frame, outputs), thrust=thrust, arm_m=1.0, yaw_m=1.0,
-                          airborne_thrust=THRUST_ON_FRACTION)
+                          airborne_thrust=THRUST_ON_FRACTION,
+                          estimator_resets=ARDUPILOT_RESETS if autopilot is Autopilot.ARDUPILOT else ())
 
 
 def _assumed_vehicle(autopilot: Autopilot, notes: list[str]) -> tuple[Frame, dict[int, int], ThrustCurve]:

@@ -8,8 +8,9 @@ timestamps (whose clocks and widths differ by autopilot and message) are never n
 
 Robustness: BAD_DATA and unused message types are ignored; a message with a NaN, infinite or
 absurd value contributes nothing; a duplicated or out-of-order ATTITUDE is dropped; a gap longer
-than `gap_s` or a reboot (time_boot_ms back by more than `reboot_s`, or back to within `boot_s` of
-zero) makes the next tick a reset tick, and a reboot also forgets everything held before it.
+than `gap_s`, an estimator reset the autopilot announces (the profile's estimator_resets) or a
+reboot (time_boot_ms back by more than `reboot_s`, or back to within `boot_s` of zero) makes the
+next tick a reset tick, and a reboot also forgets everything held before it.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
 from quadfdi.core.profile import AltitudeSource, InputSource, VehicleProfile
 
@@ -66,6 +68,7 @@ class VehicleStats:
     duplicates: int = 0  # ATTITUDE repeating the last time_boot_ms, dropped
     out_of_order: int = 0  # ATTITUDE older than the last one, dropped
     invalid: int = 0  # messages dropped for NaN, infinite or absurd values
+    estimator_resets: int = 0  # STATUSTEXTs by which the autopilot said its estimator reset (profile.estimator_resets)
     inputs: int = 0  # control-input messages accepted (of the configured InputSource)
     input_first_t: float = math.nan  # tick time at the first input timed since the last reboot, s
     input_last_t: float = math.nan  # tick time at the latest input, s
@@ -157,6 +160,7 @@ class Aligner:
         if not all(x > 0.0 for x in (profile.stale_s, profile.gap_s, reboot_s, boot_s)):
             raise ValueError("stale_s, gap_s, reboot_s and boot_s must be > 0")
         self.profile = profile
+        self._body_rates = profile.body_rates
         self.stale_s, self.gap_s = profile.stale_s, profile.gap_s
         self._reboot_ms, self._boot_ms = reboot_s * 1000.0, boot_s * 1000.0
         self._vehicles: dict[int, _Vehicle] = {}
@@ -173,6 +177,8 @@ class Aligner:
         for name in _IMU:
             handlers.setdefault(name, []).append(self._imu)
         handlers.setdefault(alt_type, []).append(altitude)
+        if profile.estimator_resets:
+            handlers["STATUSTEXT"] = [self._statustext]
         if profile.inputs is InputSource.ACTUATOR_CONTROL_TARGET:
             handlers.setdefault("ACTUATOR_CONTROL_TARGET", []).append(self._actuator_control_target)
         else:
@@ -227,6 +233,8 @@ class Aligner:
             elif (ms - v.last_ms) > self.gap_s * 1000.0:
                 s.gaps += 1
                 v.reset = True
+        if self._body_rates:
+            p, q, r = euler_rates(roll, pitch, p, q, r)
         t = ms * 1e-3
         v.last_ms, v.last_t = ms, t
         prev = v.yaw
@@ -273,6 +281,16 @@ class Aligner:
             v.accel.set((ax, ay, az))
         else:
             v.stats.invalid += 1
+
+    def _statustext(self, v: _Vehicle, m: Any) -> None:
+        """The autopilot saying its estimator reset (the profile's estimator_resets): the next tick restarts
+        the model's history, as after a gap."""
+        if m.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1:
+            return
+        text = m.text.lower() if isinstance(m.text, str) else ""
+        if any(phrase in text for phrase in self.profile.estimator_resets):
+            v.reset = True
+            v.stats.estimator_resets += 1
 
     def _actuator_control_target(self, v: _Vehicle, m: Any) -> None:
         """Group 0 in this project's SI convention: controls[0..3] = U_phi, U_theta, U_psi, U_z."""
@@ -359,6 +377,15 @@ class Aligner:
                 s.input_first_t = v.last_t
             s.input_last_t = v.last_t
             s.inputs_timed += 1
+
+
+def euler_rates(roll: float, pitch: float, p: float, q: float, r: float) -> tuple[float, float, float]:
+    """The Euler angle rates (roll', pitch', yaw') of body rates p, q, r at that attitude (ZYX angles): what
+    the model's ticks carry, so that a real autopilot's gyro integrates to its own angles in turns at any tilt."""
+    s, c = math.sin(roll), math.cos(roll)
+    cos_pitch = max(math.cos(pitch), 1e-3)
+    turn = q * s + r * c
+    return p + math.tan(pitch) * turn, q * c - r * s, turn / cos_pitch
 
 
 def _both(*handlers: Callable[[_Vehicle, Any], Any]) -> Callable[[_Vehicle, Any], Any]:

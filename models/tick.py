@@ -19,7 +19,7 @@ class Tick:
     sysid: int
     t: float  # flight time, s, from ATTITUDE.time_boot_ms
     y: np.ndarray  # (4,) measured z (m, up), roll, pitch, yaw (rad; yaw unwrapped, continuous)
-    gyro: np.ndarray  # (3,) body rates p, q, r (rad/s)
+    gyro: np.ndarray  # (3,) Euler angle rates roll', pitch', yaw' (rad/s; body rates converted where the profile says)
     accel: np.ndarray  # (3,) specific force, FRD body (m/s^2); NaN where the vehicle sends no IMU
     u: np.ndarray  # (4,) u_z (N), u_phi, u_theta, u_psi (N m); NaN where no control stream
     reset: bool = False  # first tick after a start, gap or reboot: model state must restart here
