@@ -29,7 +29,7 @@ from quadfdi.core.profile import Autopilot, VehicleProfile
 from .align import Aligner
 from .bundle import Bundle
 from .decision import Decider, DecisionRule, Event
-from .residuals import FEATURES, HW_HORIZONS, ModelArrays, ResidualGenerator
+from .residuals import BASE_FEATURES, FEATURES, HW_HORIZONS, ModelArrays, ResidualGenerator
 from .thrust_gate import ThrustGate, full_thrust
 from .tick import Tick
 
@@ -309,7 +309,7 @@ class Pipeline:
         """A vehicle's residual generator. Without a classifier only the shortest-horizon HW residuals are
         used (a residuals-only model): they are defined once their own window is full (about 1.5 s
         rather than the 7 s every feature needs), so they start that much sooner after each start."""
-        residuals = ResidualGenerator(self.model)
+        residuals = ResidualGenerator(self.model, self.bundle.features or BASE_FEATURES)
         if self.bundle.mlp is None:
             nfit, ahead, _, _ = HW_HORIZONS[0].samples(self.model.rate_hz)
             residuals.need = nfit + ahead + 2  # as history_needed counts the HW horizon's ticks

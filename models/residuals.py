@@ -70,8 +70,10 @@ HW_HORIZONS = (Horizon(1.0, 0.3, 0.1), Horizon(1.0, 1.0, 0.5))
 # fault leaking in (an attitude error tilts the accelerometer's vertical: without the bias term
 # an angle fault raises the altitude residual for as long as the vehicle is tilted); the `raw`
 # gyro window, without it, sees slow drifts.
+# The last, 8 s ahead without the bias term, sees an attitude estimator that drifts off over seconds (a real
+# autopilot's EKF taking in a biased accelerometer or gyro); it needs the most history (LONG_FEATURES).
 GYRO_HORIZONS = (Horizon(0.5, 0.5, 0.3), Horizon(1.0, 1.5, 0.8), Horizon(1.0, 3.0, 1.5),
-                 Horizon(2.0, 3.0, 1.0, bias=False))
+                 Horizon(2.0, 3.0, 1.0, bias=False), Horizon(2.0, 8.0, 2.0, bias=False))
 ACCEL_HORIZONS = (Horizon(3.0, 0.2, 0.2), Horizon(5.0, 1.0, 1.0), Horizon(5.0, 2.0, 1.5))
 N_HW, N_GYRO, N_ACCEL = len(HW_HORIZONS), len(GYRO_HORIZONS), len(ACCEL_HORIZONS)
 NOISE_S, STUCK_S = 2.0, 1.0
@@ -105,6 +107,10 @@ FEATURES: tuple[str, ...] = (
     "tilt",
 )
 N_FEATURES = len(FEATURES)
+#: The features that need more history than the others: a model without them keeps the shorter warm-up.
+LONG_FEATURES: tuple[str, ...] = tuple(GYRO_HORIZONS[-1].name("gyro", o) for o in ANGLES)
+#: Every feature but the long ones (the simulator's default model's inputs).
+BASE_FEATURES: tuple[str, ...] = tuple(f for f in FEATURES if f not in LONG_FEATURES)
 
 
 def _specs(rate_hz: float) -> np.ndarray:
@@ -112,10 +118,21 @@ def _specs(rate_hz: float) -> np.ndarray:
     return np.array([h.samples(rate_hz) for h in (*HW_HORIZONS, *GYRO_HORIZONS, *ACCEL_HORIZONS)], np.int64)
 
 
-def history_needed(rate_hz: float) -> int:
-    """Ticks of clean history before every feature is defined."""
+def feature_needs(rate_hz: float) -> np.ndarray:
+    """(N_FEATURES,) ticks of clean history each feature needs before it is defined (NaN before)."""
     specs = _specs(rate_hz)
-    return int(max((specs[:, 0] + specs[:, 1]).max() + 2, round(NOISE_S * rate_hz) + 2, _scan(rate_hz)[0] + 2))
+    horizon = specs[:, 0] + specs[:, 1] + 2
+    per = [int(horizon[i]) for i in range(N_HW) for _ in OUTPUTS]
+    per += [int(horizon[N_HW + i]) for i in range(N_GYRO) for _ in ANGLES]
+    per += [int(horizon[N_HW + N_GYRO + i]) for i in range(N_ACCEL)]
+    per += [_scan(rate_hz)[0] + 2] + [round(NOISE_S * rate_hz) + 2] * (3 * len(OUTPUTS) + 1)
+    return np.array(per, np.int64)
+
+
+def history_needed(rate_hz: float, features: tuple[str, ...] = BASE_FEATURES) -> int:
+    """Ticks of clean history before every one of `features` is defined (by default all but the long ones)."""
+    needs = feature_needs(rate_hz)
+    return int(max(needs[FEATURES.index(f)] for f in features))
 
 
 def _scan(rate_hz: float) -> tuple[int, int]:
@@ -398,8 +415,9 @@ def step_scan(y, up, k, n, jmin, dt, basis, e, scratch):
 
 
 @kernel
-def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out):
-    """All N_FEATURES at tick k from the histories (rows <= k); the caller guarantees the history."""
+def features_at(k, avail, y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out):
+    """All N_FEATURES at tick k from the histories (rows <= k), of which `avail` are clean; a window that
+    reaches further back than that gives NaN (feature_needs)."""
     rows = 0
     for hz in range(specs.shape[0]):
         rows = max(rows, specs[hz, 0] + specs[hz, 1] + 3)
@@ -411,6 +429,10 @@ def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan, dt, n
     for hz in range(N_HW):
         nfit, h, m = specs[hz, 0], specs[hz, 1], specs[hz, 2]
         for j in range(4):
+            if nfit + h + 2 > avail:
+                out[i] = np.nan
+                i += 1
+                continue
             # residual in output space: y - h(v_pred), v fitted in the output map's inverse space
             out[i] = window_residual(y[:, j], v[:, j], x, COLUMNS_ARR[j], COLUMNS_ARR[j + 1], a[j], b, c[j],
                                      k, nfit, h, m, 2, True, out_x[j], out_v[j], True, work, gram, rhs, coef)
@@ -418,6 +440,10 @@ def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan, dt, n
     for hz in range(N_HW, N_HW + N_GYRO):
         nfit, h, m, bias = specs[hz, 0], specs[hz, 1], specs[hz, 2], specs[hz, 3] == 1
         for j in range(3):
+            if nfit + h + 2 > avail:
+                out[i] = np.nan
+                i += 1
+                continue
             out[i] = window_residual(y[:, j + 1], y[:, j + 1], rates, j, j + 1, 0.0, ones, 0.0, k, nfit, h, m, 1,
                                      bias, out_x[0], out_v[0], False, work, gram, rhs, coef)
             i += 1
@@ -426,8 +452,16 @@ def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan, dt, n
     steps = np.empty(MAX_STEPS, np.int64)
     for hz in range(N_HW + N_GYRO, N_HW + N_GYRO + N_ACCEL):
         nfit, h, m, bias = specs[hz, 0], specs[hz, 1], specs[hz, 2], specs[hz, 3]
+        if nfit + h + 2 > avail:
+            out[i] = np.nan
+            i += 1
+            continue
         out[i] = accel_residual(y[:, 0], up, k, nfit, h, m, bias, dt, big_gram, big_rhs, big_coef, steps)
         i += 1
+    if scan[0] + 2 > avail or n_noise + 2 > avail:
+        for q in range(i, out.size):
+            out[q] = np.nan
+        return
     rows = scan[0] + SCAN_MAX_STEPS
     out[i] = step_scan(y[:, 0], up, k, scan[0], scan[1], dt, np.empty((rows, 3 + SCAN_MAX_STEPS)), np.empty(rows),
                        np.empty(max(scan[0], 3 + SCAN_MAX_STEPS)))
@@ -468,10 +502,10 @@ def features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan, dt, n
 
 @kernel
 def features_all(y, x, v, rates, up, run, need, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out):
-    """features_at for every tick with `need` ticks of clean history; other rows stay NaN."""
+    """features_at for every tick with at least `need` ticks of clean history; other rows stay NaN."""
     for k in range(y.shape[0]):
         if run[k] >= need:
-            features_at(k, y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out[k])
+            features_at(k, run[k], y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out[k])
 
 
 @kernel
@@ -553,7 +587,8 @@ def clean_run(flight: Flight) -> np.ndarray:
 
 
 def flight_features(model: ModelArrays, flight: Flight) -> np.ndarray:
-    """(N, N_FEATURES) raw features of a whole flight; NaN rows where history is too short."""
+    """(N, N_FEATURES) raw features of a whole flight; NaN where a feature's history is too short (whole rows
+    before history_needed)."""
     n = flight.n
     x, v, rates, up = np.empty((n, N_REGRESSORS)), np.empty((n, 4)), np.empty((n, 3)), np.empty(n)
     accel = np.where(np.isfinite(flight.accel), flight.accel, 0.0)
@@ -570,11 +605,12 @@ def flight_features(model: ModelArrays, flight: Flight) -> np.ndarray:
 class ResidualGenerator:
     """Streaming features of one vehicle, tick by tick, over fixed-size history buffers."""
 
-    def __init__(self, model: ModelArrays) -> None:
+    def __init__(self, model: ModelArrays, features: tuple[str, ...] = BASE_FEATURES) -> None:
+        """History for every feature; `update` gives them once `features` (the classifier's) are all defined."""
         self.model = model
         rate = model.rate_hz
-        self.need = history_needed(rate)
-        size = self.need + 2
+        self.need = history_needed(rate, features)
+        size = history_needed(rate, FEATURES) + 2
         self._y, self._g = np.zeros((size, 4)), np.zeros((size, 3))
         self._x, self._v = np.zeros((size, N_REGRESSORS)), np.zeros((size, 4))
         self._rates, self._up = np.zeros((size, 3)), np.zeros(size)
@@ -595,8 +631,8 @@ class ResidualGenerator:
         if self.run < self.need:
             return None
         out = np.empty(N_FEATURES)
-        features_at(self._y.shape[0] - 1, self._y, self._x, self._v, self._rates, self._up, m.a, m.b, m.c, m.out_x,
-                    m.out_v, self._specs, self._scan, m.dt, self._noise, self._stuck, out)
+        features_at(self._y.shape[0] - 1, self.run, self._y, self._x, self._v, self._rates, self._up, m.a, m.b, m.c,
+                    m.out_x, m.out_v, self._specs, self._scan, m.dt, self._noise, self._stuck, out)
         return out
 
 

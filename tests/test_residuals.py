@@ -9,7 +9,9 @@ from conftest import scenario
 from quadfdi.models.flight import Flight
 from quadfdi.models.hammerstein_wiener import HammersteinWiener
 from quadfdi.models.residuals import (
+    BASE_FEATURES,
     FEATURES,
+    LONG_FEATURES,
     SCAN_MAX_STEPS,
     STEP_TOL_M,
     ModelArrays,
@@ -47,7 +49,11 @@ def test_streaming_gives_the_batch_features_exactly(model):
     stream = np.array(stream)
     assert np.array_equal(np.isnan(stream), np.isnan(batch))
     assert np.nanmax(np.abs(stream - batch)) == 0.0
-    assert np.isnan(batch[history_needed(10.0) - 2]).all() and np.isfinite(batch[history_needed(10.0) - 1]).all()
+    base, long = [col(f) for f in BASE_FEATURES], [col(f) for f in LONG_FEATURES]
+    need, need_long = history_needed(10.0), history_needed(10.0, FEATURES)
+    assert need_long > need
+    assert np.isnan(batch[need - 2]).all() and np.isfinite(batch[need - 1, base]).all()
+    assert np.isnan(batch[need_long - 2, long]).all() and np.isfinite(batch[need_long - 1]).all()
 
 
 def test_healthy_noisy_windy_residuals_meet_the_issue_bars(model):
@@ -76,12 +82,13 @@ def test_a_stuck_sensor_repeats_its_value(model):
 
 
 def test_missing_inputs_stop_the_features_until_history_rebuilds(model):
-    flight = Flight.from_log(simulate(scenario(duration_s=20.0)))
+    flight = Flight.from_log(simulate(scenario(duration_s=22.0)))
     flight.u[100] = np.nan
     feats = flight_features(model, flight)
-    need = history_needed(10.0)
+    need, need_long = history_needed(10.0), history_needed(10.0, FEATURES)
     assert np.isnan(feats[100:100 + need]).all()
-    assert np.isfinite(feats[100 + need]).all()
+    assert np.isfinite(feats[100 + need, [col(f) for f in BASE_FEATURES]]).all()
+    assert np.isfinite(feats[100 + need_long]).all()
 
 
 def _t_by_lstsq(d: np.ndarray, j: int, priors: dict[int, float], sigma: float) -> float:
