@@ -225,13 +225,9 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
       quadfdi identify flight1.tlog flight2.mcap --out model/ --json
       quadfdi identify h*.tlog --profile copter.toml --out model/
     """
-    import numpy as np
-
-    from quadfdi.core.profile import Autopilot, load
+    from quadfdi.core.profile import Autopilot
     from quadfdi.models.errors import DataError
     from quadfdi.models.identify import identify_logs, identify_sim_paper
-
-    from .sources import controlled_flights
 
     if bool(data) == sim_paper:
         raise click.UsageError("give DATA files or --sim-paper (one of the two)")
@@ -243,22 +239,7 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
     if sim_paper:
         report = identify_sim_paper(max_nfev=max_nfev, progress=progress)
     else:
-        if profile_path is not None:
-            profile = load(profile_path)
-            _check_autopilot(profile, data, profile_path)
-        else:
-            profile = _surveyed_profile(data, progress)
-        progress("profile: guessed per log (this project's simulator)" if profile is None else
-                 f"profile: {profile.autopilot}, {profile.frame}, inputs {profile.inputs_message}, "
-                 f"altitude {profile.altitude_message}")
-        logs = []
-        for path in data:
-            progress(f"reading {path}")
-            flights = controlled_flights(path, on_damage=lambda note: progress(note.message), profile=profile)
-            for sysid, flight in flights.items():
-                span = float(np.sum(np.diff(flight.t)[~flight.reset[1:]])) if flight.n > 1 else 0.0
-                progress(f"{path}: sysid {sysid}: {flight.n} ticks, {span:.1f} s at {flight.rate_hz:.1f} Hz")
-            logs.append((str(path), list(flights.values())))
+        profile, logs = _read_logs(data, profile_path, progress)
         try:
             report = identify_logs(logs, profile=profile, max_nfev=max_nfev, progress=progress)
         except DataError as exc:
@@ -273,6 +254,35 @@ def identify(data: tuple[Path, ...], out_dir: Path, as_json: bool, sim_paper: bo
         progress(f"{out_dir} holds the vehicle's Hammerstein-Wiener model and profile: `quadfdi replay LOG --model "
                  f"{out_dir}` and the daemon run it as residuals only (no classifier for this vehicle yet)")
     click.echo(report.to_json() if as_json else report.table())
+
+
+def _read_logs(data: tuple[Path, ...], profile_path: Path | None, progress: Callable[[str], None]
+               ) -> tuple[Any, list[tuple[str, list[Any]]]]:
+    """The profile (--profile, else the one the logs propose; None for this project's simulator) and every
+    log's flights read with it, each (path, flights), saying what was read."""
+    import numpy as np
+
+    from quadfdi.core.profile import load
+
+    from .sources import controlled_flights
+
+    if profile_path is not None:
+        profile = load(profile_path)
+        _check_autopilot(profile, data, profile_path)
+    else:
+        profile = _surveyed_profile(data, progress)
+    progress("profile: guessed per log (this project's simulator)" if profile is None else
+             f"profile: {profile.autopilot}, {profile.frame}, inputs {profile.inputs_message}, "
+             f"altitude {profile.altitude_message}")
+    logs = []
+    for path in data:
+        progress(f"reading {path}")
+        flights = controlled_flights(path, on_damage=lambda note: progress(note.message), profile=profile)
+        for sysid, flight in flights.items():
+            span = float(np.sum(np.diff(flight.t)[~flight.reset[1:]])) if flight.n > 1 else 0.0
+            progress(f"{path}: sysid {sysid}: {flight.n} ticks, {span:.1f} s at {flight.rate_hz:.1f} Hz")
+        logs.append((str(path), list(flights.values())))
+    return profile, logs
 
 
 def _check_autopilot(profile: Any, data: tuple[Path, ...], path: Path) -> None:
@@ -367,8 +377,16 @@ def _writing_into(folder: Path) -> Iterator[None]:
 
 
 @main.command()
+@click.argument("logs", nargs=-1, type=click.Path(path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Model directory to write (created if needed).")
+@click.option("--from-logs", "from_logs", is_flag=True,
+              help="Train for the vehicle in LOGS (tlog or MCAP files of its healthy flights) instead of this "
+                   "project's simulator: identify its HW model, calibrate to its healthy spread, and train the "
+                   "classifier on the flights with injected sensor faults.")
+@click.option("--profile", "profile_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="With --from-logs: the vehicle profile (TOML or JSON) to read LOGS with; default: the one the "
+                   "logs propose.")
 @click.option("--seed", type=int, default=7, show_default=True, help="Seed of every generated flight and of training.")
 @click.option("--fault-flights", type=click.IntRange(min=8), default=960, show_default=True,
               help="Training flights with a sensor fault (90 s each; every kind, sensor and sign).")
@@ -383,11 +401,13 @@ def _writing_into(folder: Path) -> Iterator[None]:
               help="Use this Hammerstein-Wiener model (the --out folder of `quadfdi identify`, or its hw.npz) "
                    "instead of identifying one on calm simulated flights.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
-def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, baseline: bool, paper: bool,
-          hw_path: Path | None, as_json: bool) -> None:
+def train(logs: tuple[Path, ...], out_dir: Path, from_logs: bool, profile_path: Path | None, seed: int,
+          fault_flights: int, free_flights: int, baseline: bool, paper: bool, hw_path: Path | None,
+          as_json: bool) -> None:
     """Identify the HW model, fly seeded training flights, train the MLP classifier (L-BFGS; the
     paper's scaled conjugate gradient is not in torch) with a 70/15/15 split by flight, and write
-    the model directory.
+    the model directory. With --from-logs, the same from a vehicle's own healthy logs (split by whole
+    logs: every third validates).
 
     \b
     Examples:
@@ -395,7 +415,18 @@ def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, basel
       quadfdi train --out baseline/ --baseline
       quadfdi train --out paper/ --paper --json
       quadfdi identify flight.tlog --out hw/ && quadfdi train --hw hw/ --out mymodel/
+      quadfdi train --from-logs healthy/*.tlog --out copter/
     """
+    if from_logs:
+        if not logs:
+            raise click.UsageError("--from-logs needs the healthy logs to train from")
+        if paper or baseline or hw_path is not None:
+            raise click.UsageError("--from-logs identifies and trains on the logs: --paper, --baseline and --hw "
+                                   "are for the simulator")
+        _train_from_logs(logs, out_dir, profile_path, seed, as_json)
+        return
+    if logs or profile_path is not None:
+        raise click.UsageError("LOGS and --profile are for --from-logs (without it, training flies the simulator)")
     from quadfdi.core.profile import Autopilot
     from quadfdi.models.bundle import Bundle
     from quadfdi.models.errors import ModelFileError
@@ -435,6 +466,32 @@ def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, basel
     click.echo(json.dumps(summary) if as_json else
                "tick accuracy by flight split: "
                + ", ".join(f"{k} {100 * v:.1f} %" for k, v in result.accuracy.items()))
+
+
+def _train_from_logs(data: tuple[Path, ...], out_dir: Path, profile_path: Path | None, seed: int,
+                     as_json: bool) -> None:
+    """`train --from-logs`: read the logs with their profile, train, write the model directory."""
+    from quadfdi.core.profile import Autopilot, VehicleProfile
+    from quadfdi.models.errors import DataError
+    from quadfdi.models.log_training import train_from_logs
+
+    check_folder_writable(out_dir)  # before the work, not after it
+    say = _progress("train")
+    profile, logs = _read_logs(data, profile_path, say)
+    profile = profile or VehicleProfile(autopilot=Autopilot.QUADFDI)
+    try:
+        report = train_from_logs(logs, profile, seed=seed, progress=say)
+    except DataError as exc:
+        where = str(data[0]) if len(data) == 1 else f"the {len(data)} files together"
+        raise DataError(f"{where}: {exc}") from None
+    with _writing_into(out_dir):
+        report.train.bundle.save(out_dir)
+    say(f"wrote {out_dir} in {report.seconds:.0f} s: `quadfdi replay LOG --model {out_dir}` or the daemon with "
+        f"--model {out_dir}")
+    summary = {"out": str(out_dir), **report.to_dict()}
+    click.echo(json.dumps(summary) if as_json else
+               f"{sum(report.minutes.values()):.1f} min of flight under thrust; tick accuracy by log split: "
+               + ", ".join(f"{k} {100 * v:.1f} %" for k, v in report.train.accuracy.items()))
 
 
 @main.command()

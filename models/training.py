@@ -31,10 +31,11 @@ from .dataset import FlightSpec, labels, training_suite
 from .flight import Flight
 from .hammerstein_wiener import HammersteinWiener, fit_percent
 from .pool import flight_pool
-from .residuals import ACCEL_HORIZONS, FEATURES, ModelArrays, flight_features
+from .residuals import ACCEL_HORIZONS, BASE_FEATURES, FEATURES, ModelArrays, flight_features
 
 #: Classifier inputs of the product's default model and of the paper's baseline.
-DEFAULT_FEATURES = FEATURES
+DEFAULT_FEATURES = BASE_FEATURES
+_DEFAULT = [FEATURES.index(f) for f in DEFAULT_FEATURES]
 BASELINE_FEATURES = FEATURES[:4]
 _ACCEL = [FEATURES.index(h.name("accel", "z")) for h in ACCEL_HORIZONS]
 _SCAN = FEATURES.index("stepscan_z")
@@ -79,7 +80,7 @@ def _flight_rows(job: tuple[ModelArrays, FlightSpec]) -> tuple[np.ndarray, np.nd
     y, w = labels(spec, flight, log.y_true)
     if spec.sensor == "z":  # an altitude fault is not taught where no accelerometer residual sees it
         w[np.all(feats[:, _ACCEL] == 0.0, axis=1) & (np.abs(feats[:, _SCAN]) < SCAN_QUIET_T)] = 0.0
-    ok = np.all(np.isfinite(feats), axis=1)
+    ok = np.all(np.isfinite(feats[:, _DEFAULT]), axis=1)
     keep = np.flatnonzero(ok)[::TICK_STRIDE]
     return feats[keep].astype(np.float32), y[keep], w[keep]
 
@@ -123,24 +124,33 @@ def train(*, seed: int = 7, n_fault: int = 960, n_free: int = 240, baseline: boo
 
 
 def fit_classifier(hw: HammersteinWiener, rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]], *, seed: int,
-                   baseline: bool = False, hidden: int = 16, progress: Progress | None = None) -> TrainReport:
-    """Split the flights' rows 70/15/15 by flight, scale, train the MLP and measure tick accuracy."""
+                   baseline: bool = False, hidden: int = 16, progress: Progress | None = None,
+                   split: dict[str, np.ndarray] | None = None, floor: dict[str, float] | None = None,
+                   features: tuple[str, ...] | None = None) -> TrainReport:
+    """Split the flights' rows (by default 70/15/15 by flight; `split`: the row sets of "train", "validation"
+    and any other named part), scale (each feature by its healthy spread on the training part, at least
+    its kind's `floor`, by default SCALE_FLOOR), train the MLP on `features` (by default DEFAULT_FEATURES) and
+    measure tick accuracy."""
     say = progress or (lambda _msg: None)
     start = time.perf_counter()
-    order = np.random.default_rng(seed).permutation(len(rows))
-    n_train, n_val = round(0.7 * len(rows)), round(0.15 * len(rows))
-    split = {"train": order[:n_train], "validation": order[n_train:n_train + n_val], "test": order[n_train + n_val:]}
+    if split is None:
+        order = np.random.default_rng(seed).permutation(len(rows))
+        n_train, n_val = round(0.7 * len(rows)), round(0.15 * len(rows))
+        split = {"train": order[:n_train], "validation": order[n_train:n_train + n_val],
+                 "test": order[n_train + n_val:]}
+    n_train = len(split["train"])
+    floor = SCALE_FLOOR if floor is None else floor
 
     def stack(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return (np.concatenate([rows[i][0] for i in idx]).astype(float), np.concatenate([rows[i][1] for i in idx]),
                 np.concatenate([rows[i][2] for i in idx]))
 
-    feats = BASELINE_FEATURES if baseline else DEFAULT_FEATURES
+    feats = features or (BASELINE_FEATURES if baseline else DEFAULT_FEATURES)
     index = np.array([FEATURES.index(f) for f in feats])
     x_tr, y_tr, w_tr = stack(split["train"])
     healthy = x_tr[y_tr == 0][:, index]
-    floor = np.array([next((v for k, v in SCALE_FLOOR.items() if f.startswith(k)), 1e-6) for f in feats])
-    mean, std = healthy.mean(axis=0), np.maximum(healthy.std(axis=0), floor)
+    floors = np.array([next((v for k, v in floor.items() if f.startswith(k)), 1e-6) for f in feats])
+    mean, std = healthy.mean(axis=0), np.maximum(healthy.std(axis=0), floors)
     n_hidden = 10 if baseline else hidden
     bundle = Bundle(hw, MLP(len(feats), n_hidden, feature_names=feats), feats, mean, std)
     x_va, y_va, w_va = stack(split["validation"])

@@ -1,0 +1,156 @@
+"""Fault augmentation of recorded healthy flights: sensor faults injected into the altitude and attitude.
+
+A vehicle's own healthy logs carry no faults, so `quadfdi train --from-logs` makes them: every kind of
+sensor fault (abrupt, drift, stuck, noise, scale, intermittent) at a random onset into one recorded
+output. Sizes are multiples of that vehicle's own healthy spread of the channel (`Calibration`), so a
+vehicle with a noisy roll learns roll faults above its roll noise, not above ours.
+
+Open-loop injection misses the autopilot's reaction to a real fault: an estimator that takes a bad
+sensor in its attitude or height estimate moves the estimate over seconds, and the controller then moves
+the vehicle. Two kinds model that: LAGGED (an offset reached through a first-order lag of 1-10 s, as an
+estimator converges on a biased sensor) and DRIFT. The kinematic residuals (the angle against the
+integrated gyro, the altitude against the integrated accelerometer) see the estimate's error whatever
+the vehicle does; the HW residual sees the reaction.
+
+Input disturbances (a step on one control input, as a lost propeller or a gust leaves) are added as
+healthy examples: the HW residual then moves while the kinematic ones do not, which is no sensor fault.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from quadfdi.core.names import CLASSES, OUTPUTS
+
+from .flight import Flight
+
+
+class Kind(StrEnum):
+    """What an injected fault does to the recorded output (magnitude in the output's unit)."""
+
+    ABRUPT = "abrupt"  # offset = magnitude from onset
+    LAGGED = "lagged"  # offset = magnitude reached through a first-order lag (tau_s)
+    DRIFT = "drift"  # magnitude per second from onset
+    STUCK = "stuck"  # the reading at onset, held
+    NOISE = "noise"  # extra Gaussian noise, std = magnitude
+    SCALE = "scale"  # gain 1 + magnitude / typical value of the output's change
+    INTERMITTENT = "intermittent"  # offset = magnitude in the first half of every period_s
+    INPUT = "input"  # a control-input step (not a sensor fault: labelled healthy)
+
+
+SENSOR_KINDS = tuple(k for k in Kind if k is not Kind.INPUT)
+#: Magnitudes as multiples of the channel's healthy spread, per kind: (low, high), drawn log-uniform.
+#: DRIFT is per second, NOISE the added std.
+SIZE_RANGE = {Kind.ABRUPT: (2.0, 30.0), Kind.LAGGED: (2.0, 30.0), Kind.DRIFT: (0.2, 3.0), Kind.STUCK: (1.0, 1.0),
+              Kind.NOISE: (1.0, 10.0), Kind.SCALE: (2.0, 30.0), Kind.INTERMITTENT: (2.0, 30.0),
+              Kind.INPUT: (0.5, 100.0)}
+#: Ticks of the first SETTLE_S after onset, and ticks where the fault has moved the output by less than
+#: VISIBLE spreads, are not taught (weight 0): the classifier is not asked to guess.
+SETTLE_S, VISIBLE = 0.3, 1.5
+#: An offset step is visible to the residuals only while it is inside their windows.
+STEP_VISIBLE_S = 6.0
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A vehicle's healthy spread per output (z m, roll/pitch/yaw rad): what fault sizes are measured in."""
+
+    spread: tuple[float, float, float, float]
+
+    def to_dict(self) -> dict[str, float]:
+        """Per output name, for the model's manifest."""
+        return {o: round(float(s), 6) for o, s in zip(OUTPUTS, self.spread, strict=True)}
+
+
+@dataclass(frozen=True)
+class Injection:
+    """One injected fault: `output` index 0-3 (z, roll, pitch, yaw), its kind, onset (s) and magnitude."""
+
+    output: int
+    kind: Kind
+    onset_s: float
+    magnitude: float
+    tau_s: float = 0.0  # LAGGED
+    period_s: float = 0.0  # INTERMITTENT
+
+    @property
+    def label(self) -> int:
+        """The class index it teaches (CLASSES): the sensor, or healthy for an input disturbance."""
+        return 0 if self.kind is Kind.INPUT else CLASSES.index(OUTPUTS[self.output])
+
+
+def draw(rng: np.random.Generator, flight: Flight, calibration: Calibration, kind: Kind | None = None,
+         margin_s: float = 12.0) -> Injection:
+    """A random fault of `kind` (any when None) on a random output at a random onset at least `margin_s`
+    after the flight's start."""
+    kind = kind or Kind(rng.choice([k.value for k in Kind]))
+    t0, t1 = float(flight.t[0]), float(flight.t[-1])
+    onset = rng.uniform(t0 + margin_s, max(t0 + margin_s, t1 - 5.0))
+    if kind is Kind.INPUT:
+        output = int(rng.integers(0, 4))
+        return Injection(output, kind, onset, float(rng.choice([-1.0, 1.0]) * _log_uniform(rng, *SIZE_RANGE[kind])))
+    output = int(rng.integers(0, 4))
+    low, high = SIZE_RANGE[kind]
+    size = _log_uniform(rng, low, high) * calibration.spread[output]
+    sign = 1.0 if kind in (Kind.NOISE, Kind.STUCK) else float(rng.choice([-1.0, 1.0]))
+    return Injection(output, kind, onset, sign * size, tau_s=float(rng.uniform(1.0, 10.0)),
+                     period_s=float(rng.uniform(2.0, 10.0)))
+
+
+def _log_uniform(rng: np.random.Generator, low: float, high: float) -> float:
+    return float(np.exp(rng.uniform(np.log(low), np.log(high)))) if high > low else low
+
+
+def inject(flight: Flight, fault: Injection, rng: np.random.Generator) -> Flight:
+    """The flight with the fault in its recorded output (or, for INPUT, its control input)."""
+    since = flight.t - fault.onset_s
+    on = since >= 0
+    y, u = flight.y.copy(), flight.u.copy()
+    j = fault.output
+    if fault.kind is Kind.INPUT:
+        scale = np.nanmedian(np.abs(u[:, 0])) if j == 0 else np.nanstd(u[:, j])
+        u[on, j] += fault.magnitude * (scale if np.isfinite(scale) and scale > 0 else 1.0)
+        return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset)
+    col = y[:, j]
+    if fault.kind is Kind.ABRUPT:
+        col[on] += fault.magnitude
+    elif fault.kind is Kind.LAGGED:
+        col[on] += fault.magnitude * (1.0 - np.exp(-since[on] / fault.tau_s))
+    elif fault.kind is Kind.DRIFT:
+        col[on] += fault.magnitude * since[on]
+    elif fault.kind is Kind.STUCK:
+        if on.any():
+            col[on] = col[np.flatnonzero(on)[0]]
+    elif fault.kind is Kind.NOISE:
+        col[on] += fault.magnitude * rng.standard_normal(int(on.sum()))
+    elif fault.kind is Kind.SCALE:
+        base = col[np.flatnonzero(on)[0]] if on.any() else 0.0
+        typical = max(float(np.nanstd(col)), 1e-9)
+        col[on] = base + (col[on] - base) * (1.0 + fault.magnitude / typical)
+    elif fault.kind is Kind.INTERMITTENT:
+        col[on & (np.mod(since, fault.period_s) < 0.5 * fault.period_s)] += fault.magnitude
+    return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset)
+
+
+def labels(flight: Flight, faulty: Flight, fault: Injection, calibration: Calibration) -> tuple[np.ndarray,
+                                                                                                 np.ndarray]:
+    """Per tick the class index and a training weight (0 where the fault is not yet, or no longer, visible)."""
+    y = np.zeros(flight.n, np.int64)
+    w = np.ones(flight.n)
+    since = flight.t - fault.onset_s
+    on = since >= 0
+    y[on] = fault.label
+    if fault.kind is Kind.INPUT:
+        return y, w
+    effect = np.abs(faulty.y[:, fault.output] - flight.y[:, fault.output])
+    if fault.kind is Kind.ABRUPT:
+        effect = np.where(since < STEP_VISIBLE_S, effect, 0.0)
+    elif fault.kind is Kind.INTERMITTENT:
+        effect = np.where(np.mod(since, 0.5 * fault.period_s) < STEP_VISIBLE_S, effect, 0.0)
+    elif fault.kind is Kind.NOISE:
+        effect = np.full(flight.n, np.inf)
+    w[on & ((since < SETTLE_S) | (effect < VISIBLE * calibration.spread[fault.output]))] = 0.0
+    return y, w

@@ -1,0 +1,141 @@
+"""`quadfdi train --from-logs`: a detector for the vehicle in the logs, from its healthy flights alone.
+
+1. Identify the Hammerstein-Wiener model on the logs (models.identify.identify_logs: 10 Hz, the ticks
+   under thrust, split by whole logs).
+2. Calibrate to the vehicle: its healthy spread per output (`Calibration`, from the estimation logs'
+   kinematic residuals) sizes the injected faults, and the classifier's inputs are scaled by each
+   feature's healthy spread on those logs, so a noisier channel is not a faulty one.
+3. Augment: every modelled stretch of every log is featurised as it is (healthy) and in copies with one
+   injected fault each (models.augment), the same kernels the live pipeline runs.
+4. Train the MLP (models.training.fit_classifier) with the same split by whole logs as the
+   identification: the validation logs' rows never train.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from quadfdi.core.profile import VehicleProfile
+
+from .augment import Calibration, draw, inject, labels
+from .errors import DataError
+from .flight import Flight
+from .identify import RATE_HZ, decimate, identify_logs, modelled_stretches, split_half, validation_logs
+from .residuals import FEATURES, ModelArrays, flight_features, history_needed
+from .thrust_gate import full_thrust
+from .training import TICK_STRIDE, TrainReport, fit_classifier
+
+Progress = Callable[[str], None]
+#: The features whose healthy 99th percentile (of |value|) is a vehicle's spread per output: the accelerometer
+#: and gyro residuals over about 2-3 s, what an altitude or attitude fault must stand out from.
+CALIBRATION_FEATURES = ("accel2_z", "gyro3raw_roll", "gyro3raw_pitch", "gyro3raw_yaw")
+CALIBRATION_PERCENTILE = 99.0
+#: Augmented copies per minute of modelled flight (each with one fault at a random onset).
+COPIES_PER_MINUTE = 20
+#: The least scale of each feature kind (m, rad): what float32 telemetry resolves, not a vehicle's spread
+#: (which sets the scale above it; the simulator's SCALE_FLOOR would hide a quiet vehicle's faults).
+SCALE_FLOOR = {"gyro": 1e-4, "accel": 1e-3, "hw": 1e-3, "stuck": 0.1}
+
+
+@dataclass
+class LogTrainReport:
+    """What `train --from-logs` did and measured (the manifest carries it too)."""
+
+    train: TrainReport
+    calibration: Calibration
+    minutes: dict[str, float] = field(default_factory=dict)  # of modelled flight per log
+    split: dict[str, list[str]] = field(default_factory=dict)
+    flights: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able summary."""
+        return {"seconds": round(self.seconds, 1), "minutes_modelled": self.minutes, "split": self.split,
+                "calibration_spread": self.calibration.to_dict(), "flights": self.flights,
+                "tick_accuracy": self.train.accuracy}
+
+
+def calibrate(features: list[np.ndarray]) -> Calibration:
+    """The vehicle's healthy spread per output from the featurised healthy stretches."""
+    stack = np.concatenate(features) if features else np.zeros((0, len(FEATURES)))
+    cols = [FEATURES.index(f) for f in CALIBRATION_FEATURES]
+    spread = []
+    for c in cols:
+        x = np.abs(stack[:, c])
+        x = x[np.isfinite(x)]
+        if x.size < 100:
+            raise DataError("too little clean flight under thrust to calibrate to the vehicle (need 10 s)")
+        spread.append(float(np.percentile(x, CALIBRATION_PERCENTILE)))
+    return Calibration(tuple(spread))
+
+
+def _rows(arrays: ModelArrays, flight: Flight, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                                      np.ndarray]:
+    feats = flight_features(arrays, flight)
+    keep = np.flatnonzero(np.all(np.isfinite(feats), axis=1))[::TICK_STRIDE]
+    return feats[keep].astype(np.float32), y[keep], w[keep]
+
+
+def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfile, *, seed: int = 7,
+                    hidden: int = 32, copies_per_minute: float = COPIES_PER_MINUTE, max_nfev: int = 60,
+                    progress: Progress | None = None) -> LogTrainReport:
+    """Identify, calibrate, augment and train on recorded healthy logs, each (name, its flights); deterministic
+    for a seed."""
+    say = progress or (lambda _msg: None)
+    start = time.perf_counter()
+    ident = identify_logs(logs, profile=profile, rate_hz=RATE_HZ, max_nfev=max_nfev, progress=say)
+    arrays = ModelArrays.of(ident.model)
+    full = full_thrust(profile)
+    margin = history_needed(arrays.rate_hz, FEATURES) / arrays.rate_hz + 2.0
+    parts = [[s for f in flights for s in modelled_stretches(decimate(f, RATE_HZ), full, profile.airborne_thrust)
+              if s.t[-1] - s.t[0] > margin + 10.0] for _, flights in logs]
+    if len(logs) == 1:
+        first, second = split_half(parts[0])
+        parts, names, side = [first, second], [logs[0][0] + " (first halves)", logs[0][0] + " (second halves)"], \
+            [False, True]
+    else:
+        names, side = [name for name, _ in logs], validation_logs(len(logs))
+    if not any(p for p, v in zip(parts, side, strict=True) if not v) or not any(
+            p for p, v in zip(parts, side, strict=True) if v):
+        raise DataError("too little flight under thrust on the training or the validation logs to train a classifier")
+    healthy = [[flight_features(arrays, s) for s in p] for p in parts]
+    calibration = calibrate([x for h, v in zip(healthy, side, strict=True) if not v for x in h])
+    say("healthy spread (99th percentile of the kinematic residuals): "
+        + ", ".join(f"{k} {v:.3g}" for k, v in calibration.to_dict().items()))
+    rng = np.random.default_rng(seed)
+    rows, part_of = [], []
+    for i, (stretches, feats) in enumerate(zip(parts, healthy, strict=True)):
+        for s, x in zip(stretches, feats, strict=True):
+            keep = np.flatnonzero(np.all(np.isfinite(x), axis=1))[::TICK_STRIDE]
+            rows.append((x[keep].astype(np.float32), np.zeros(keep.size, np.int64), np.ones(keep.size)))
+            part_of.append(i)
+            n_copies = max(1, round(copies_per_minute * (s.t[-1] - s.t[0]) / 60.0))
+            for _ in range(n_copies):
+                fault = draw(rng, s, calibration, margin_s=margin)
+                faulty = inject(s, fault, rng)
+                rows.append(_rows(arrays, faulty, *labels(s, faulty, fault, calibration)))
+                part_of.append(i)
+        say(f"{names[i]}: {sum(len(r[1]) for r, p in zip(rows, part_of, strict=True) if p == i)} rows "
+            f"({'validation' if side[i] else 'training'})")
+    part_of = np.array(part_of)
+    val_parts = [i for i, v in enumerate(side) if v]
+    held = np.isin(part_of, val_parts)
+    split = {"train": np.flatnonzero(~held), "validation": np.flatnonzero(held)}
+    report = fit_classifier(ident.model, rows, seed=seed, hidden=hidden, progress=say, split=split, floor=SCALE_FLOOR,
+                            features=FEATURES)
+    bundle = report.bundle
+    bundle.profile = profile
+    minutes = {name: round(sum(s.t[-1] - s.t[0] for s in p) / 60.0, 2) for name, p in zip(names, parts, strict=True)}
+    out = LogTrainReport(report, calibration, minutes,
+                         {"estimation": [n for n, v in zip(names, side, strict=True) if not v],
+                          "validation": [n for n, v in zip(names, side, strict=True) if v]},
+                         {"train": int(split["train"].size), "validation": int(split["validation"].size)},
+                         time.perf_counter() - start)
+    bundle.info.update(kind="from logs", identify_residual_rms=ident.residual_rms, **{
+        k: v for k, v in out.to_dict().items() if k != "tick_accuracy"}, train_seconds=round(out.seconds, 1))
+    return out
