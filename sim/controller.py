@@ -12,6 +12,9 @@ inconsistent. The paper's eq. (25c) has no g and cannot hover: gravity compensat
 Pure sign() chatters at the integration rate; the boundary layer (epsilon in units of sigma, rad/s
 for the angles and m/s for Z) turns the law into a stiff linear one inside |sigma| < epsilon.
 
+The law is built from the airframe it flies, as a tuned autopilot is: m, g and I_x, I_y, I_z come
+from the scenario's airframe (the gains act on accelerations and need no retuning).
+
 The controller sees what a real autopilot sees: measured angles and altitude (faults and noise
 included), gyro rates, and a vertical speed from a complementary filter of the measured altitude
 and the accelerometer with a bias state (there is no vertical-rate sensor).

@@ -216,6 +216,17 @@ def specific_force(s, deriv, par, out):
 
 
 @kernel
+def without_drag(s, deriv, par, out):
+    """deriv with the translational drag taken out of the acceleration (what an accelerometer that
+    does not feel drag measures, given to specific_force); the other entries are copied."""
+    for i in range(N_STATE):
+        out[i] = deriv[i]
+    out[VX] += par[PAR_KX] * s[VX] / par[PAR_M]
+    out[VY] += par[PAR_KY] * s[VY] / par[PAR_M]
+    out[VZ] += par[PAR_KZ] * s[VZ] / par[PAR_M]
+
+
+@kernel
 def rk4_step(s, u, omega_r, wind, par, full, dt, k1, k2, k3, k4, tmp):
     """Advance s in place by one RK4 step of dt with inputs held; k1 keeps the start derivative."""
     derivative(s, u, omega_r, wind, par, full, k1)

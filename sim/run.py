@@ -5,7 +5,11 @@ telemetry period T = 1 / rate_hz at t_k = k T, k = 1..N (flight t = 0 is time_bo
 Sample k carries the measurements at t_k and, for the inputs, rotor speeds, gyro and accelerometer,
 the MEAN over the interval [t_{k-1}, t_k): a switching controller sampled instantaneously at 10 Hz
 aliases badly, a mean does not (and an IMU's delta-angle and delta-velocity integrators report
-exactly such means). The vehicle starts on its reference (position and velocity).
+exactly such means). The scenario's telemetry model can make the gyro an instantaneous sample at
+t_k instead, leave the drag out of the accelerometer, and report the inputs and the measured
+outputs whole samples late (the controller is not delayed: it is the stream's timing). The
+plant, mixer and controller all take the scenario's airframe. The vehicle starts on its reference
+(position and velocity).
 """
 
 from __future__ import annotations
@@ -45,15 +49,15 @@ from .plant import (
     VX,
     VY,
     VZ,
-    QuadParams,
     X,
     Y,
     Z,
     mix,
     rk4_step,
     specific_force,
+    without_drag,
 )
-from .scenario import PlantKind, Scenario
+from .scenario import GyroSampling, PlantKind, Scenario
 
 #: Longest internal integration step, s.
 MAX_STEP_S = 0.002
@@ -67,12 +71,12 @@ class FlightLog:
     scenario: Scenario
     t: np.ndarray  # flight time of each sample, s
     y_true: np.ndarray  # true outputs
-    y_meas: np.ndarray  # measured outputs (noise and sensor faults; yaw unwrapped)
-    gyro: np.ndarray  # measured body rates p, q, r, interval mean + noise (rad/s)
-    rates_true: np.ndarray  # true body rates, interval mean
+    y_meas: np.ndarray  # measured outputs (noise and sensor faults; yaw unwrapped), sensor delay applied
+    gyro: np.ndarray  # measured body rates p, q, r, interval mean (or sample) + noise (rad/s)
+    rates_true: np.ndarray  # true body rates, sampled as the gyro is
     accel: np.ndarray  # measured specific force, FRD body, interval mean (m/s^2)
-    u: np.ndarray  # applied inputs, interval mean (N, N m)
-    omega: np.ndarray  # rotor speeds, interval mean (rad/s)
+    u: np.ndarray  # applied inputs, interval mean (N, N m), input delay applied
+    omega: np.ndarray  # rotor speeds, interval mean (rad/s), input delay applied
     pos_ned: np.ndarray  # north, east, down position (m)
     vel_ned: np.ndarray  # north, east, down velocity (m/s)
     ref: np.ndarray  # reference at each sample
@@ -94,11 +98,8 @@ def internal_steps(rate_hz: float) -> int:
     return max(1, math.ceil(1.0 / rate_hz / MAX_STEP_S - 1e-9))
 
 
-def simulate(
-    scenario: Scenario, params: QuadParams | None = None, controller: ControllerParams | None = None
-) -> FlightLog:
+def simulate(scenario: Scenario, controller: ControllerParams | None = None) -> FlightLog:
     """Fly `scenario` from start to end as fast as the CPU goes; deterministic for its seed."""
-    params = params or QuadParams()
     controller = controller or ControllerParams(switching=scenario.switching)
     n_samples = int(round(scenario.duration_s * scenario.rate_hz))
     n_sub = internal_steps(scenario.rate_hz)
@@ -108,8 +109,6 @@ def simulate(
     ref, ref_dot = scenario.reference.evaluate(np.arange(n_total + 1) * dt, seed=scenario.seed)
     table = fault_table(scenario.faults)
     rng = streams(scenario.seed, STREAM_FAULT0 + len(scenario.faults))
-    ns = scenario.noise_std
-    noise = np.array([ns.z, ns.roll, ns.pitch, ns.yaw, ns.gyro, ns.accel])
     wind = scenario.wind
     wind_par = np.array([wind.force_std_n, wind.torque_std_nm, math.exp(-dt / wind.corr_time_s)])
     x0 = np.zeros(N_STATE)
@@ -117,9 +116,20 @@ def simulate(
     x0[[VZ, VZ + 1, VZ + 2, VZ + 3]] = ref_dot[0]
     out = {name: np.empty((n_samples, 4 if name in _FOUR else 3)) for name in _FIELDS}
     t = np.arange(1, n_samples + 1) * period
-    _fly(x0, ref, ref_dot, params.as_array(), controller.as_array(), scenario.plant is PlantKind.FULL,
-         noise, wind_par, table, rng, n_sub, dt, *(out[name] for name in _FIELDS))
+    tm = scenario.telemetry
+    _fly(x0, ref, ref_dot, scenario.airframe.as_array(), controller.as_array(), scenario.plant is PlantKind.FULL,
+         scenario.noise_std.as_array(), wind_par, table, rng, n_sub, dt, tm.gyro is GyroSampling.SAMPLE,
+         tm.accel_drag, *(out[name] for name in _FIELDS))
+    for name, ticks in (("u", tm.input_delay_ticks), ("omega", tm.input_delay_ticks),
+                        ("y_meas", tm.sensor_delay_ticks)):
+        if ticks:
+            out[name] = delayed(out[name], ticks)
     return FlightLog(scenario=scenario, t=t, ref=ref[n_sub::n_sub].copy(), **out)
+
+
+def delayed(rows: np.ndarray, ticks: int) -> np.ndarray:
+    """rows reported `ticks` samples late: row k is row k - ticks, the first row held before that."""
+    return rows[np.maximum(np.arange(rows.shape[0]) - ticks, 0)]
 
 
 _FIELDS = ("y_true", "y_meas", "gyro", "rates_true", "accel", "u", "omega", "pos_ned", "vel_ned")
@@ -127,7 +137,7 @@ _FOUR = {"y_true", "y_meas", "u", "omega"}
 
 
 @kernel
-def _fly(x0, ref, ref_dot, par, ctrl, full, noise, wind_par, table, rng, n_sub, dt,
+def _fly(x0, ref, ref_dot, par, ctrl, full, noise, wind_par, table, rng, n_sub, dt, gyro_sample, accel_drag,
          y_true, y_meas, gyro, rates_true, accel, u_mean, omega_mean, pos_ned, vel_ned):
     """The closed loop; fills the per-sample output arrays (see FlightLog)."""
     n_total = y_true.shape[0] * n_sub
@@ -141,6 +151,7 @@ def _fly(x0, ref, ref_dot, par, ctrl, full, noise, wind_par, table, rng, n_sub, 
     s0 = np.zeros(N_STATE)
     k1, k2, k3, k4, tmp = np.zeros(N_STATE), np.zeros(N_STATE), np.zeros(N_STATE), np.zeros(N_STATE), \
         np.zeros(N_STATE)
+    felt = np.zeros(N_STATE)  # the start derivative as the accelerometer feels it (drag left out)
     ym, gy, ydot, ucmd = np.zeros(4), np.zeros(3), np.zeros(4), np.zeros(4)
     applied, actual, speeds, loss = np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4)
     fb, fa = np.zeros(3), np.zeros(3)
@@ -167,7 +178,7 @@ def _fly(x0, ref, ref_dot, par, ctrl, full, noise, wind_par, table, rng, n_sub, 
             ym[i] += noise[i] * normal(rng, STREAM_SENSORS)
         apply_sensor_faults(t, table, held, captured, rng, ym)
         for i in range(3):
-            gy[i] = s[VZ + 1 + i] + noise[4] * normal(rng, STREAM_GYRO)
+            gy[i] = s[VZ + 1 + i] + noise[4 + i] * normal(rng, STREAM_GYRO)
         if j > 0 and j % n_sub == 0:
             k = j // n_sub - 1
             y_true[k, 0] = s[Z]
@@ -181,9 +192,9 @@ def _fly(x0, ref, ref_dot, par, ctrl, full, noise, wind_par, table, rng, n_sub, 
                 u_sum[i] = 0.0
                 om_sum[i] = 0.0
             for i in range(3):
-                rates_true[k, i] = r_sum[i] / n_sub
-                gyro[k, i] = rates_true[k, i] + noise[4] * normal(rng, STREAM_GYRO_REPORT)
-                accel[k, i] = f_sum[i] / n_sub + noise[5] * normal(rng, STREAM_ACCEL_REPORT)
+                rates_true[k, i] = s[VZ + 1 + i] if gyro_sample else r_sum[i] / n_sub
+                gyro[k, i] = rates_true[k, i] + noise[4 + i] * normal(rng, STREAM_GYRO_REPORT)
+                accel[k, i] = f_sum[i] / n_sub + noise[7 + i] * normal(rng, STREAM_ACCEL_REPORT)
                 f_sum[i] = 0.0
                 r_sum[i] = 0.0
             pos_ned[k, 0] = s[X]
@@ -217,11 +228,15 @@ def _fly(x0, ref, ref_dot, par, ctrl, full, noise, wind_par, table, rng, n_sub, 
         for i in range(N_STATE):
             s0[i] = s[i]
         rk4_step(s, actual, omega_r, w, par, full, dt, k1, k2, k3, k4, tmp)
-        specific_force(s0, k1, par, fb)
+        if accel_drag or not full:
+            specific_force(s0, k1, par, fb)
+        else:
+            without_drag(s0, k1, par, felt)
+            specific_force(s0, felt, par, fb)
         for i in range(4):
             u_sum[i] += applied[i]
             om_sum[i] += speeds[i]
         for i in range(3):
             f_sum[i] += fb[i]
             r_sum[i] += s0[VZ + 1 + i]
-            fa[i] = fb[i] + noise[5] * normal(rng, STREAM_ACCEL)
+            fa[i] = fb[i] + noise[7 + i] * normal(rng, STREAM_ACCEL)

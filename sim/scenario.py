@@ -1,4 +1,5 @@
-"""One JSON file describes one flight: duration, rate, seed, plant, reference, noise, wind, faults.
+"""One JSON file describes one flight: duration, rate, seed, plant, airframe, reference, noise, wind,
+the telemetry's sensor model and timing, faults.
 
 `load_scenario` validates everything up front and raises ScenarioError with one line naming the
 field and the problem (e.g. ``flight.json: faults[0].onset_s: must be >= 0, got -1``).
@@ -8,16 +9,19 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from enum import Enum, StrEnum
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from quadfdi.core.names import SENSORS
 
 from .controller import Switching
 from .errors import ScenarioError
 from .faults import MOTORS, Fault, FaultKind
+from .plant import QuadParams
 from .references import Reference, ReferenceKind, Vec4
 
 
@@ -28,20 +32,68 @@ class PlantKind(StrEnum):
     SIMPLIFIED = "simplified"  # paper eq. (5): neither
 
 
+class GyroSampling(StrEnum):
+    """What a telemetry sample's gyro rates are."""
+
+    MEAN = "mean"  # the mean over the sample interval, as a delta-angle integrator reports it
+    SAMPLE = "sample"  # the instantaneous rate at the sample time
+
+
 MIN_RATE_HZ, MAX_RATE_HZ = 10.0, 100.0
 MAX_DURATION_S = 24 * 3600.0
+#: Longest input or sensor delay of the telemetry, in samples.
+MAX_DELAY_TICKS = 10
+
+#: The scenario file's `airframe` keys and the QuadParams fields each fills (a list for several).
+AIRFRAME_KEYS: dict[str, tuple[str, ...]] = {
+    "mass_kg": ("m",),
+    "inertia_kg_m2": ("ix", "iy", "iz"),
+    "arm_m": ("arm",),
+    "thrust_coeff_n_s2": ("b",),
+    "torque_coeff_n_m_s2": ("d",),
+    "rotor_inertia_kg_m2": ("jt",),
+    "max_rotor_speed_rad_s": ("omega_max",),
+    "drag_n_s_m": ("kx", "ky", "kz"),
+    "rot_drag_n_m_s": ("kphi", "ktheta", "kpsi"),
+}
+#: Keys that may be 0 (no rotor inertia, no drag); every other airframe value must be > 0.
+_AIRFRAME_MAY_BE_ZERO = ("rotor_inertia_kg_m2", "drag_n_s_m", "rot_drag_n_m_s")
+
+#: Three numbers (x, y, z body axes) or one for all three.
+Axes = float | tuple[float, float, float]
 
 
 @dataclass(frozen=True)
 class NoiseStd:
-    """Standard deviation of white measurement noise per sensor (m, rad, rad/s, m/s^2)."""
+    """Standard deviation of white measurement noise per sensor (m, rad, rad/s, m/s^2); the gyro and
+    accelerometer take one value for all three axes or one per axis."""
 
     z: float = 0.0
     roll: float = 0.0
     pitch: float = 0.0
     yaw: float = 0.0
-    gyro: float = 0.0
-    accel: float = 0.0
+    gyro: Axes = 0.0
+    accel: Axes = 0.0
+
+    def as_array(self) -> np.ndarray:
+        """[z, roll, pitch, yaw, gyro x, y, z, accel x, y, z] for the compiled loop."""
+        return np.array([self.z, self.roll, self.pitch, self.yaw, *_three(self.gyro), *_three(self.accel)])
+
+
+def _three(value: Axes) -> tuple[float, float, float]:
+    return value if isinstance(value, tuple) else (value, value, value)
+
+
+@dataclass(frozen=True)
+class TelemetryModel:
+    """How the reported stream differs from the plant: gyro sampling, whether the accelerometer
+    feels the translational drag, and whole-sample delays of the inputs (ACTUATOR_CONTROL_TARGET,
+    SERVO_OUTPUT_RAW) and of the measured outputs (ATTITUDE angles, altitude) behind the plant."""
+
+    gyro: GyroSampling = GyroSampling.MEAN
+    accel_drag: bool = True
+    input_delay_ticks: int = 0
+    sensor_delay_ticks: int = 0
 
 
 @dataclass(frozen=True)
@@ -62,9 +114,11 @@ class Scenario:
     seed: int = 0
     plant: PlantKind = PlantKind.FULL
     switching: Switching = Switching.SAT
+    airframe: QuadParams = field(default_factory=QuadParams)
     reference: Reference = field(default_factory=lambda: Reference(ReferenceKind.PAPER))
     noise_std: NoiseStd = field(default_factory=NoiseStd)
     wind: Wind = field(default_factory=Wind)
+    telemetry: TelemetryModel = field(default_factory=TelemetryModel)
     faults: tuple[Fault, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
@@ -74,10 +128,16 @@ class Scenario:
         for key in _REFERENCE_KEYS[ref.kind]:
             value = getattr(ref, key)
             r[key] = [list(row) for row in value] if key == "steps" else list(value)
+        airframe = {}
+        for key, names in AIRFRAME_KEYS.items():
+            values = [getattr(self.airframe, name) for name in names]
+            airframe[key] = values if len(values) > 1 else values[0]
+        noise = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self.noise_std).items()}
         return {
             "duration_s": self.duration_s, "rate_hz": self.rate_hz, "seed": self.seed,
-            "plant": self.plant.value, "switching": self.switching.value, "reference": r,
-            "noise_std": asdict(self.noise_std), "wind": asdict(self.wind),
+            "plant": self.plant.value, "switching": self.switching.value, "airframe": airframe, "reference": r,
+            "noise_std": noise, "wind": asdict(self.wind),
+            "telemetry": {**asdict(self.telemetry), "gyro": self.telemetry.gyro.value},
             "faults": [f.to_dict() for f in self.faults],
         }
 
@@ -159,9 +219,14 @@ class _Parser:
             raise self.fail(where, "must be a list of 4 numbers (z, roll, pitch, yaw)")
         return tuple(self.number(v, f"{where}[{i}]", lo=lo, lo_open=lo_open) for i, v in enumerate(value))
 
+    def integer(self, value: Any, where: str, lo: int, hi: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+            raise self.fail(where, f"must be an integer from {lo} to {hi}, got {value!r}")
+        return value
+
     def scenario(self, data: Any) -> Scenario:
-        d = self.obj(data, "", ("duration_s", "rate_hz", "seed", "plant", "switching", "reference",
-                                "noise_std", "wind", "faults"))
+        d = self.obj(data, "", ("duration_s", "rate_hz", "seed", "plant", "switching", "airframe", "reference",
+                                "noise_std", "wind", "telemetry", "faults"))
         if "duration_s" not in d:
             raise self.fail("duration_s", "missing (the flight length in seconds)")
         duration = self.number(d["duration_s"], "duration_s", lo=0.0, hi=MAX_DURATION_S, lo_open=True)
@@ -175,11 +240,34 @@ class _Parser:
             seed=seed,
             plant=self.choice(d.get("plant", "full"), "plant", PlantKind),
             switching=self.choice(d.get("switching", "sat"), "switching", Switching),
+            airframe=self.airframe(d.get("airframe", {})),
             reference=self.reference(d.get("reference", {"kind": "paper"})),
             noise_std=self.noise(d.get("noise_std", {})),
             wind=self.wind(d.get("wind", {})),
+            telemetry=self.telemetry(d.get("telemetry", {})),
             faults=self.faults(d.get("faults", []), duration),
         )
+
+    def airframe(self, value: Any) -> QuadParams:
+        d = self.obj(value, "airframe", tuple(AIRFRAME_KEYS))
+        args: dict[str, float] = {}
+        for key, v in d.items():
+            names = AIRFRAME_KEYS[key]
+            where = f"airframe.{key}"
+            positive = key not in _AIRFRAME_MAY_BE_ZERO
+            if len(names) == 1:
+                args[names[0]] = self.number(v, where, lo=0.0, lo_open=positive)
+                continue
+            if not isinstance(v, list) or len(v) != len(names):
+                raise self.fail(where, f"must be a list of {len(names)} numbers (x, y, z body axes)")
+            args.update({name: self.number(x, f"{where}[{i}]", lo=0.0, lo_open=positive)
+                         for i, (name, x) in enumerate(zip(names, v, strict=True))})
+        params = replace(QuadParams(), **args)
+        lift = 4.0 * params.b * params.omega_max ** 2
+        if lift <= params.hover_thrust:
+            raise self.fail("airframe", f"the rotors cannot lift it: 4 thrust_coeff max_rotor_speed^2 = {lift:.3g} N "
+                                        f"<= mass g = {params.hover_thrust:.3g} N")
+        return params
 
     def reference(self, value: Any) -> Reference:
         all_keys = ("kind",) + tuple(sorted({k for ks in _REFERENCE_KEYS.values() for k in ks}))
@@ -220,7 +308,15 @@ class _Parser:
     def noise(self, value: Any) -> NoiseStd:
         keys = ("z", "roll", "pitch", "yaw", "gyro", "accel")
         d = self.obj(value, "noise_std", keys)
-        return NoiseStd(**{k: self.number(v, f"noise_std.{k}", lo=0.0) for k, v in d.items()})
+        args: dict[str, Axes] = {}
+        for k, v in d.items():
+            if k in ("gyro", "accel") and isinstance(v, list):
+                if len(v) != 3:
+                    raise self.fail(f"noise_std.{k}", "must be a number or a list of 3 numbers (x, y, z body axes)")
+                args[k] = tuple(self.number(x, f"noise_std.{k}[{i}]", lo=0.0) for i, x in enumerate(v))
+            else:
+                args[k] = self.number(v, f"noise_std.{k}", lo=0.0)
+        return NoiseStd(**args)
 
     def wind(self, value: Any) -> Wind:
         d = self.obj(value, "wind", ("force_std_n", "torque_std_nm", "corr_time_s"))
@@ -228,6 +324,16 @@ class _Parser:
         if "corr_time_s" in d:
             args["corr_time_s"] = self.number(d["corr_time_s"], "wind.corr_time_s", lo=0.0, lo_open=True)
         return Wind(**args)
+
+    def telemetry(self, value: Any) -> TelemetryModel:
+        d = self.obj(value, "telemetry", ("gyro", "accel_drag", "input_delay_ticks", "sensor_delay_ticks"))
+        if not isinstance(d.get("accel_drag", True), bool):
+            raise self.fail("telemetry.accel_drag", f"must be true or false, got {d['accel_drag']!r}")
+        return TelemetryModel(
+            gyro=self.choice(d.get("gyro", "mean"), "telemetry.gyro", GyroSampling),
+            accel_drag=d.get("accel_drag", True),
+            **{k: self.integer(d[k], f"telemetry.{k}", 0, MAX_DELAY_TICKS)
+               for k in ("input_delay_ticks", "sensor_delay_ticks") if k in d})
 
     def faults(self, value: Any, duration: float) -> tuple[Fault, ...]:
         if not isinstance(value, list):

@@ -3,7 +3,8 @@
 Per sample, in this order (ATTITUDE last, so that it completes the sample):
     ALTITUDE            altitude_relative = altitude_monotonic = altitude_local = measured Z (m, up)
     GLOBAL_POSITION_INT relative_alt = measured Z in mm; lat/lon/vx/vy/vz from the true NED motion
-    HIGHRES_IMU         specific force (FRD, m/s^2) and gyro (rad/s), both interval means; pressure_alt = Z
+    HIGHRES_IMU         specific force (FRD, m/s^2) and gyro (rad/s), interval means (the gyro an instantaneous
+                        sample if the scenario says so); pressure_alt = Z
     ACTUATOR_CONTROL_TARGET group 0: controls[0..3] = U_phi, U_theta, U_psi (N m), U_z (N)
     SERVO_OUTPUT_RAW    servo1..4 = 1000 + 1000 * Omega_i / Omega_max (us), motors 1..4
     ATTITUDE            measured roll, pitch, yaw (wrapped to [-pi, pi)) and gyro rates
@@ -11,8 +12,9 @@ and HEARTBEAT (MAV_TYPE_QUADROTOR) and SYS_STATUS at the first sample and then o
 
 ACTUATOR_CONTROL_TARGET in SI units is this project's convention, not PX4's normalised [-1, 1];
 the values are the MEAN of the inputs applied over the sample interval (instantaneous samples of
-a switching controller alias). time_boot_ms is the flight time. Nothing in the stream is ground
-truth: that goes to the `.truth.json` file beside a tlog.
+a switching controller alias). The scenario's `telemetry` block may report the inputs and the
+measured angles and altitude whole samples late (see sim/run.py). time_boot_ms is the flight time.
+Nothing in the stream is ground truth: that goes to the `.truth.json` file beside a tlog.
 """
 
 from __future__ import annotations
@@ -24,7 +26,6 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from .plant import QuadParams
 from .run import FlightLog
 
 COMPONENT_ID = 1
@@ -70,9 +71,9 @@ def pwm(omega: float, omega_max: float) -> int:
     return int(round(1000.0 + 1000.0 * min(max(omega / omega_max, 0.0), 1.0)))
 
 
-def flight_packets(log: FlightLog, sysid: int = 1, params: QuadParams | None = None) -> Iterator[Packet]:
+def flight_packets(log: FlightLog, sysid: int = 1) -> Iterator[Packet]:
     """Every packet of the flight's stream in sending order (see the module docstring)."""
-    omega_max = (params or QuadParams()).omega_max
+    omega_max = log.scenario.airframe.omega_max
     mav = mavlink.MAVLink(_Capture(), srcSystem=sysid, srcComponent=COMPONENT_ID)
     lat0 = math.radians(HOME[0])
     last_second = -1

@@ -12,7 +12,7 @@ from quadfdi.sim.controller import Switching
 from quadfdi.sim.errors import ScenarioError
 from quadfdi.sim.faults import FaultKind
 from quadfdi.sim.references import ReferenceKind
-from quadfdi.sim.scenario import PlantKind, Scenario, build_scenario, load_scenario
+from quadfdi.sim.scenario import GyroSampling, PlantKind, Scenario, build_scenario, load_scenario
 
 
 def test_the_issue_example_is_accepted(example_file: Path) -> None:
@@ -35,11 +35,25 @@ def test_round_trip_through_json(example_file: Path) -> None:
     assert Scenario.from_dict(json.loads(json.dumps(sc.to_dict()))) == sc
 
 
+def test_round_trip_of_the_airframe_telemetry_and_per_axis_imu_noise() -> None:
+    data = {"duration_s": 10, "airframe": {"mass_kg": 2.0, "drag_n_s_m": [0.1, 0.2, 0.3]},
+            "noise_std": {"gyro": [0.001, 0.002, 0.003], "accel": 0.01},
+            "telemetry": {"gyro": "sample", "accel_drag": False, "input_delay_ticks": 2, "sensor_delay_ticks": 1}}
+    sc = Scenario.from_dict(data)
+    assert (sc.airframe.m, sc.airframe.kx, sc.airframe.kz, sc.airframe.ix) == (2.0, 0.1, 0.3, 8.1e-3)
+    assert sc.noise_std.gyro == (0.001, 0.002, 0.003) and sc.noise_std.accel == 0.01
+    assert sc.telemetry.gyro is GyroSampling.SAMPLE and sc.telemetry.accel_drag is False
+    assert (sc.telemetry.input_delay_ticks, sc.telemetry.sensor_delay_ticks) == (2, 1)
+    assert Scenario.from_dict(json.loads(json.dumps(sc.to_dict()))) == sc
+
+
 def test_omitted_noise_and_wind_default_to_zero() -> None:
     sc = Scenario.from_dict({"duration_s": 10})
     assert sc.reference.kind is ReferenceKind.PAPER
     assert all(v == 0.0 for v in vars(sc.noise_std).values())
     assert sc.wind.force_std_n == 0.0 and sc.wind.torque_std_nm == 0.0 and sc.faults == ()
+    assert sc.telemetry.gyro is GyroSampling.MEAN and sc.telemetry.accel_drag is True
+    assert sc.telemetry.input_delay_ticks == sc.telemetry.sensor_delay_ticks == 0
 
 
 def _bad(mutate) -> dict:
@@ -84,6 +98,25 @@ BAD_FILES = [
     (lambda d: d["faults"].append({"sensor": "motor1", "kind": "loss", "onset_s": 1, "magnitude": 1.5}),
      "faults[1].magnitude: must be <= 1, got 1.5"),
     (lambda d: d["faults"][0].update(magnitude=float("nan")), "faults[0].magnitude: must be finite"),
+    (lambda d: d.update(airframe={"mass_kg": -1}), "airframe.mass_kg: must be > 0, got -1"),
+    (lambda d: d.update(airframe={"arm_m": 0}), "airframe.arm_m: must be > 0, got 0"),
+    (lambda d: d.update(airframe={"inertia_kg_m2": [0.01, 0.01]}),
+     "airframe.inertia_kg_m2: must be a list of 3 numbers (x, y, z body axes)"),
+    (lambda d: d.update(airframe={"inertia_kg_m2": [0.01, "big", 0.02]}),
+     "airframe.inertia_kg_m2[1]: must be a number, got a string"),
+    (lambda d: d.update(airframe={"drag_n_s_m": [0.1, -0.1, 0]}), "airframe.drag_n_s_m[1]: must be >= 0, got -0.1"),
+    (lambda d: d.update(airframe={"wingspan_m": 1}), "airframe.wingspan_m: unknown field"),
+    (lambda d: d.update(airframe={"mass_kg": 9}),
+     "airframe: the rotors cannot lift it: 4 thrust_coeff max_rotor_speed^2 = 77.8 N <= mass g = 88.3 N"),
+    (lambda d: d["noise_std"].update(gyro=[0.1, 0.1]), "noise_std.gyro: must be a number or a list of 3 numbers"),
+    (lambda d: d["noise_std"].update(accel=[0, -1, 0]), "noise_std.accel[1]: must be >= 0, got -1"),
+    (lambda d: d.update(telemetry={"gyro": "median"}), "telemetry.gyro: must be one of 'mean', 'sample', got 'median'"),
+    (lambda d: d.update(telemetry={"accel_drag": "yes"}), "telemetry.accel_drag: must be true or false, got 'yes'"),
+    (lambda d: d.update(telemetry={"input_delay_ticks": 1.5}),
+     "telemetry.input_delay_ticks: must be an integer from 0 to 10, got 1.5"),
+    (lambda d: d.update(telemetry={"sensor_delay_ticks": -1}),
+     "telemetry.sensor_delay_ticks: must be an integer from 0 to 10, got -1"),
+    (lambda d: d.update(telemetry={"lag": 1}), "telemetry.lag: unknown field"),
 ]
 
 
