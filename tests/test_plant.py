@@ -7,21 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from quadfdi.sim.plant import (
-    PHI,
-    PSI,
-    THETA,
-    VX,
-    VY,
-    VZ,
-    Plant,
-    QuadParams,
-    Z,
-    derivative,
-    mix,
-    specific_force,
-    without_drag,
-)
+from quadfdi.sim import plant
+from quadfdi.sim.plant import PHI, PSI, THETA, VZ, Plant, QuadParams, Z, derivative, mix, specific_force
 
 P = QuadParams()
 
@@ -134,11 +121,11 @@ def test_an_accelerometer_without_drag_reads_the_thrust_alone() -> None:
     """Level, hovering thrust, moving at (2, -1, 0.5 up) m/s: the drag shows in the specific force
     unless it is taken out, which leaves -U_z / m along body z."""
     state = np.zeros(12)
-    state[[VX, VY, VZ]] = [2.0, -1.0, 0.5]
+    state[[plant.VX, plant.VY, VZ]] = [2.0, -1.0, 0.5]
     deriv, felt, f = np.zeros(12), np.zeros(12), np.zeros(3)
     derivative(state, np.array([P.hover_thrust, 0.0, 0.0, 0.0]), 0.0, np.zeros(6), P.as_array(), True, deriv)
     specific_force(state, deriv, P.as_array(), f)
     np.testing.assert_allclose(f, [-P.kx * 2.0 / P.m, P.ky * 1.0 / P.m, -P.g + P.kz * 0.5 / P.m], atol=1e-12)
-    without_drag(state, deriv, P.as_array(), felt)
+    plant.without_drag(state, deriv, P.as_array(), felt)
     specific_force(state, felt, P.as_array(), f)
     np.testing.assert_allclose(f, [0.0, 0.0, -P.g], atol=1e-12)
