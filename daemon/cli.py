@@ -438,25 +438,62 @@ def train(out_dir: Path, seed: int, fault_flights: int, free_flights: int, basel
 
 
 @main.command()
-@click.option("--suite", required=True, metavar="NAME_OR_DIR",
+@click.option("--suite", metavar="NAME_OR_DIR",
               help="Built-in seeded suite (heldout, heldout-fresh, heldout-imu, heldout-kinds, long, quick) "
                    "or a folder of scenario files.")
+@click.option("--logs", "logs_dir", type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="A folder of recorded flights instead: every *.tlog under it (recursively) with its truth file "
+                   "NAME.truth.json beside it (schema quadfdi-sitl-truth/1).")
 @click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path),
               help="Model directory (default: the committed default model).")
+@click.option("--profile", "profile_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="With --logs: the vehicle profile (default: the model's).")
+@click.option("--floor", "floors", multiple=True, metavar="CLASS=SIGNAL:VALUE",
+              help="With --logs: the noise floor of a class, a truth-file error signal and its value (default "
+                   "z=alt_err_m:0.5, roll=roll_err_deg:1, pitch=pitch_err_deg:1, yaw=yaw_err_deg:3).")
+@click.option("--markdown", "markdown_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="With --logs: also write the per-flight table as Markdown here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def evaluate(suite: str, model_dir: Path | None, as_json: bool) -> None:
+def evaluate(suite: str | None, logs_dir: Path | None, model_dir: Path | None, profile_path: Path | None,
+             floors: tuple[str, ...], markdown_path: Path | None, as_json: bool) -> None:
     """Fly a suite through the same pipeline replay uses and score it against the truth:
     isolation rate (by size, sensor, kind), detection delay, false alarms per fault-free hour.
+    With --logs, replay recorded fault flights instead and score them against their truth files, with
+    the autopilot's own detection (STATUSTEXT, EKF_STATUS_REPORT) beside ours.
 
     \b
     Examples:
       quadfdi evaluate --suite heldout --json
       quadfdi evaluate --suite my_scenarios/ --model mymodel/
+      quadfdi evaluate --logs ../shared/sitl-logs/ --model mymodel/ --markdown flights.md
     """
-    from quadfdi.models.evaluate import evaluate as run_evaluation
+    if (suite is None) == (logs_dir is None):
+        raise click.UsageError("give exactly one of --suite (simulated flights) and --logs (recorded flights)")
+    if logs_dir is None:
+        given = [name for name, value in (("--profile", profile_path), ("--floor", floors),
+                                          ("--markdown", markdown_path)) if value]
+        if given:
+            raise click.UsageError(f"{given[0]} goes with --logs, not --suite")
+        from quadfdi.models.evaluate import evaluate as run_evaluation
 
-    report = run_evaluation(suite, None if model_dir is None else str(model_dir), _progress("evaluate"))
-    click.echo(report.to_json() if as_json else report.table())
+        report = run_evaluation(suite, None if model_dir is None else str(model_dir), _progress("evaluate"))
+        click.echo(report.to_json() if as_json else report.table())
+        return
+    from quadfdi.models.log_evaluation import parse_floor
+
+    from .log_evaluation import evaluate_logs
+
+    chosen = dict(parse_floor(text) for text in floors)
+    if markdown_path is not None:
+        check_writable(markdown_path)  # before the replays, not after them
+    logs = evaluate_logs(logs_dir, model_dir, profile_path, chosen, _progress("evaluate"))
+    if markdown_path is not None:
+        try:
+            markdown_path.write_text(logs.markdown())
+        except OSError as exc:
+            raise OutputError(unwritable(markdown_path, exc)) from None
+        click.echo(f"evaluate: wrote {markdown_path}", err=True)
+    click.echo(logs.to_json() if as_json else logs.table())
 
 
 #: How each daemon option is spelled as a flag (the help and defaults come from daemon.config).
