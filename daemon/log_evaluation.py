@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -65,41 +65,30 @@ def read_truth(path: Path) -> FlightTruth:
     return FlightTruth.from_dict(data, str(path))
 
 
-class _Tap:
-    """A source that passes every message on and keeps those of `types` (with their log time); it keeps
-    the source's `fraction` and `damage`, as the replay uses them."""
+def score_log(detector: Detector, tlog: Path, truth: FlightTruth, floors: Mapping[str, NoiseFloor],
+              grace_s: float = GRACE_S, say: Say | None = None) -> FlightScore:
+    """Replay one tlog through the detector as `quadfdi replay` does and score it against its truth; what was
+    wrong with a damaged file that was read anyway goes to `say`."""
+    source = open_source(tlog)
+    kept: list[Message] = []
 
-    def __init__(self, source: Iterable[Message], types: tuple[str, ...]) -> None:
-        self._source, self._types = source, types
-        self.kept: list[Message] = []
-        if hasattr(source, "fraction"):
-            self.fraction = source.fraction
-
-    @property
-    def damage(self) -> list:
-        """The wrapped source's damage notes."""
-        return getattr(self._source, "damage", [])
-
-    def __iter__(self) -> Iterator[Message]:
-        for item in self._source:
-            if item.msg.get_type() in self._types:
-                self.kept.append(item)
+    def tapped() -> Iterator[Message]:  # the autopilot's own messages, kept from the replay's one read
+        for item in source:
+            if item.msg.get_type() in AUTOPILOT_MESSAGES:
+                kept.append(item)
             yield item
 
-
-def score_log(detector: Detector, tlog: Path, truth: FlightTruth, floors: Mapping[str, NoiseFloor],
-              grace_s: float = GRACE_S) -> FlightScore:
-    """Replay one tlog through the detector as `quadfdi replay` does and score it against its truth."""
-    tap = _Tap(open_source(tlog), AUTOPILOT_MESSAGES)
     events: list[Any] = []
-    summary = replay(detector.bundle, tap, on_event=events.append, aligner=detector.aligner())
+    summary = replay(detector.bundle, tapped(), on_event=events.append, aligner=detector.aligner())
+    for note in getattr(source, "damage", ()) if say is not None else ():
+        say(f"{tlog}: {note.message()}")
     detections = [Detection(e.fault, truth.t_s(e.t)) for e in events if e.event is EventKind.FAULT_DETECTED]
     reasons = sorted({v["not_applicable"] for v in summary.vehicles.values()})
     not_applicable = ("no vehicle sent ATTITUDE" if not summary.vehicles
                       else "; ".join(reasons) if None not in reasons else None)
     ardupilot = None
     if truth.onset_s is not None:
-        ardupilot = ardupilot_detection(((m.t_recv - truth.unix_s, m.msg) for m in tap.kept), truth, grace_s)
+        ardupilot = ardupilot_detection(((m.t_recv - truth.unix_s, m.msg) for m in kept), truth, grace_s)
     return score_flight(truth, detections, ardupilot, not_applicable, floors, grace_s)
 
 
@@ -116,7 +105,7 @@ def evaluate_logs(folder: Path, model: str | Path | None = None, profile: str | 
     scores = []
     for i, ((tlog, _path), truth) in enumerate(zip(logs, truths, strict=True)):
         began = time.perf_counter()
-        scores.append(score_log(detector, tlog, truth, floors, grace_s))
+        scores.append(score_log(detector, tlog, truth, floors, grace_s, say))
         score = scores[-1]
         ours = score.ours() if score.not_applicable is None else f"model does not apply: {score.not_applicable}"
         say(f"{truth.name} ({i + 1}/{len(logs)}) {time.perf_counter() - began:.1f} s: ours {ours}")

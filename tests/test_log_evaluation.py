@@ -251,8 +251,10 @@ def test_exactly_one_of_suite_and_logs(tmp_path: Path) -> None:
         result = run("evaluate", *args)
         assert result.exit_code == 2
         assert "quadfdi: error: give exactly one of --suite (simulated flights) and --logs" in result.stderr
-    result = run("evaluate", "--suite", "quick", "--markdown", str(tmp_path / "t.md"))
-    assert result.exit_code == 2 and "--markdown goes with --logs, not --suite" in result.stderr
+    for option, value in (("--markdown", str(tmp_path / "t.md")), ("--profile", "vehicle.toml"),
+                          ("--floor", "z=alt_err_m:1")):
+        result = run("evaluate", "--suite", "quick", option, value)
+        assert result.exit_code == 2 and f"{option} goes with --logs, not --suite" in result.stderr
 
 
 def test_a_missing_folder_or_one_without_truth_files_is_one_line_and_exit_2(tmp_path: Path) -> None:
