@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -94,6 +94,7 @@ class FlightTruth:
 
     name: str
     cls: str | None  # z/roll/pitch/yaw/other; None: a healthy flight
+    kind: str | None  # abrupt/drift/stuck/noise
     mapping: str | None
     size: str
     onset_s: float | None
@@ -118,17 +119,18 @@ class FlightTruth:
             log_s = float(info["duration_s"])
             touchdown = flight.get("touchdown_ms")
             touchdown = log_s if touchdown is None else touchdown * 1e-3 - boot_s
-            truth = cls(str(data["name"]), None, None, "-", None, None, flight["takeoff_ms"] * 1e-3 - boot_s,
+            truth = cls(str(data["name"]), None, None, None, "-", None, None, flight["takeoff_ms"] * 1e-3 - boot_s,
                         touchdown, log_s, boot_s, info["first_packet_unix_us"] * 1e-6)
             if fault is None:
                 return truth
             effect = fault.get("effect") or {}
             end = fault.get("end")
-            return cls(truth.name, str(fault["class"]), str(fault["mapping"]), _size_text(fault["size"]),
-                       float(fault["onset"]["t_s"]), None if end is None else float(end["t_s"]), truth.takeoff_s,
-                       truth.touchdown_s, log_s, boot_s, truth.unix_s,
-                       {k: float(v["max_abs_minus_baseline"]) for k, v in (fault.get("measured_error") or {}).items()},
-                       effect.get("visible_in_estimate"))
+            return replace(truth, cls=str(fault["class"]), kind=fault.get("kind"), mapping=str(fault["mapping"]),
+                           size=_size_text(fault["size"]), onset_s=float(fault["onset"]["t_s"]),
+                           end_s=None if end is None else float(end["t_s"]),
+                           measured={k: float(v["max_abs_minus_baseline"])
+                                     for k, v in (fault.get("measured_error") or {}).items()},
+                           visible=effect.get("visible_in_estimate"))
         except (KeyError, TypeError, ValueError) as exc:
             raise DataError(f"{where}: truth file lacks or has a bad {exc}") from None
 
@@ -225,6 +227,7 @@ class FlightScore:
 
     name: str
     cls: str | None
+    kind: str | None
     mapping: str | None
     size: str
     onset_s: float | None
@@ -273,13 +276,14 @@ def score_flight(truth: FlightTruth, detections: Sequence[Detection], ardupilot:
     measured = None if floor is None else truth.measured.get(floor.signal)
     above = None if measured is None else measured > floor.floor
     if truth.onset_s is None:
-        return FlightScore(truth.name, None, None, truth.size, None, None, None, None, None, False, None, 0,
+        return FlightScore(truth.name, None, None, None, truth.size, None, None, None, None, None, False, None, 0,
                            len(detections), truth.touchdown_s - truth.takeoff_s, False, not_applicable, None)
     onset, end = truth.onset_s, truth.window_end(grace_s)
     window = [d for d in detections if onset <= d.t_s < end]
     first = window[0] if window else None
     isolated = first is not None and first.sensor == truth.cls
-    return FlightScore(truth.name, truth.cls, truth.mapping, truth.size, onset, truth.visible, measured, above, first,
+    return FlightScore(truth.name, truth.cls, truth.kind, truth.mapping, truth.size, onset, truth.visible, measured,
+                       above, first,
                        isolated, first.t_s - onset if isolated else None,
                        sum(d.sensor != truth.cls for d in window) if truth.cls in SENSORS else 0,
                        sum(d.t_s < onset for d in detections), max(0.0, onset - truth.takeoff_s), bool(window),
@@ -347,6 +351,8 @@ class LogEvaluationReport:
             "isolation_by_mapping": {f"{c}/{m}": _isolation([r for r in faulty if (r.cls, r.mapping) == (c, m)])
                                      for c, m in sorted({(r.cls, r.mapping) for r in faulty},
                                                         key=lambda cm: (SENSORS.index(cm[0]), cm[1]))},
+            "isolation_by_kind": {k: _isolation([r for r in faulty if r.kind == k])
+                                  for k in sorted({r.kind for r in faulty if r.kind})},
             "wrong_class_alarms": sum(r.wrong_class for r in faulty),
             "false_alarms": {"healthy": _per_hour(sum(r.false_alarms for r in healthy),
                                                   sum(r.fault_free_s for r in healthy)),
@@ -359,7 +365,9 @@ class LogEvaluationReport:
                       "claimed_before_onset": share(other, lambda r: r.false_alarms > 0)},
             "ardupilot": {"fault_flights": len(announced), "announced": sum(r.ardupilot.announced for r in announced),
                           "announced_sensor_faults": sum(r.ardupilot.announced for r in announced if r.sensor_fault),
-                          "sensor_fault_flights": sum(r.sensor_fault for r in announced)},
+                          "sensor_fault_flights": sum(r.sensor_fault for r in announced),
+                          "announced_flights": {r.name: round(r.ardupilot.statustext[0], 3) for r in announced
+                                                if r.ardupilot.announced}},
             "seconds": round(self.seconds, 1),
         }
 
@@ -376,7 +384,8 @@ class LogEvaluationReport:
         lines.append(f"noise floor: {floors}")
         lines.append(f"{'isolation':<22} {'all':>16}  {'above floor':>16}  delay median / max (above floor)")
         groups = [("z/roll/pitch/yaw", s["isolation"]), *s["isolation_by_class"].items(),
-                  *(("  " + k, v) for k, v in s["isolation_by_mapping"].items())]
+                  *(("  " + k, v) for k, v in s["isolation_by_mapping"].items()),
+                  *((f"  kind {k}", v) for k, v in s["isolation_by_kind"].items())]
         lines += [f"{name:<22} {_count(g):>16}  {_count(g['above_floor']):>16}  {_delay(g['above_floor'])}"
                   for name, g in groups]
         fa = s["false_alarms"]

@@ -43,14 +43,14 @@ def run(*args: str):
 
 def truth(name: str, cls: str | None = None, onset: float = 100.0, end: float | None = None,
           takeoff: float = 40.0, touchdown: float = 160.0, log_s: float = 170.0, measured: dict | None = None,
-          visible: bool | None = True, mapping: str = "m", boot_us: int = 0, unix_us: int = 1_700_000_000_000_000
-          ) -> dict:
+          visible: bool | None = True, mapping: str = "m", boot_us: int = 0, unix_us: int = 1_700_000_000_000_000,
+          kind: str = "abrupt") -> dict:
     """A minimal truth document of the SITL schema; times in t_s (s since the first packet)."""
     def ms(t_s: float) -> int:
         return round((t_s * 1e6 + boot_us) / 1000)
     fault = None
     if cls is not None:
-        fault = {"class": cls, "mapping": mapping, "size": {"value": 1.5, "unit": "m (uniform +-)"},
+        fault = {"class": cls, "kind": kind, "mapping": mapping, "size": {"value": 1.5, "unit": "m (uniform +-)"},
                  "onset": {"time_boot_ms": ms(onset), "t_s": onset},
                  "end": None if end is None else {"time_boot_ms": ms(end), "t_s": end},
                  "measured_error": {k: {"max_abs_minus_baseline": v} for k, v in (measured or {}).items()},
@@ -137,7 +137,7 @@ def test_the_default_floors_are_the_truth_files_visibility_thresholds() -> None:
 def _report() -> LogEvaluationReport:
     flights = [
         (truth("f1", "roll", onset=100, measured={"roll_err_deg": 2.0}, mapping="acc_trim"), [Detection("roll", 101)]),
-        (truth("f2", "roll", onset=100, measured={"roll_err_deg": 1.5}, mapping="gyro_bias"),
+        (truth("f2", "roll", onset=100, measured={"roll_err_deg": 1.5}, mapping="gyro_bias", kind="drift"),
          [Detection("roll", 104)]),
         (truth("f3", "roll", onset=100, measured={"roll_err_deg": 0.5}, mapping="gyro_bias", visible=False), []),
         (truth("f4", "z", onset=70, takeoff=40, measured={"alt_err_m": 4.0}), [Detection("yaw", 60),
@@ -163,6 +163,7 @@ def test_the_summary_gives_the_suites_figures_over_the_flights_the_model_applies
     assert s["isolation_by_class"]["roll"]["above_floor"]["rate"] == 1.0
     assert list(s["isolation_by_mapping"]) == ["z/m", "roll/acc_trim", "roll/gyro_bias"]
     assert s["isolation_by_mapping"]["roll/gyro_bias"]["rate"] == 0.5
+    assert {k: v["rate"] for k, v in s["isolation_by_kind"].items()} == {"abrupt": round(2 / 3, 4), "drift": 1.0}
     fa = s["false_alarms"]
     assert fa["healthy"] == {"alarms": 1, "hours": 2.0, "per_hour": 0.5}
     # before onset: 60 s of each of f1-f3, f5, f6 and 30 s of f4 = 330 s, one alarm (f4's yaw)
@@ -269,6 +270,9 @@ def test_a_missing_folder_or_one_without_truth_files_is_one_line_and_exit_2(tmp_
         f"quadfdi: error: {tmp_path}: no tlog with a truth file (NAME.tlog beside NAME.truth.json) to score")
     result = run("evaluate", "--logs", str(tmp_path), "--floor", "z=0.5")
     assert result.exit_code == 2 and "noise floor 'z=0.5': expected CLASS=SIGNAL:VALUE" in result.stderr
+    result = run("evaluate", "--logs", str(tmp_path), "--profile", str(tmp_path / "vehicle.toml"))
+    assert result.exit_code == 2 and len(result.stderr.strip().splitlines()) == 1
+    assert result.stderr.startswith("quadfdi: error: ") and "vehicle.toml" in result.stderr
 
 
 def _sim_fault_flight(folder: Path) -> None:
@@ -301,6 +305,7 @@ def test_evaluate_logs_scores_what_the_model_applies_to_and_names_what_it_does_n
     sim, f04 = report["rows"]
     assert sim["name"] == "sim1" and sim["isolated"] and 0.0 <= sim["delay_s"] < 2.0
     assert f04["ardupilot"]["announced"] and f04["ardupilot"]["statustext"][1] == "EKF3 lane switch 1"
+    assert report["ardupilot"]["announced_flights"] == {"f04": pytest.approx(0.04, abs=0.01)}
     assert "evaluate: sim1 (1/2)" in result.stderr and "evaluate: f04 (2/2)" in result.stderr
     table = md.read_text()
     assert "| sim1 | roll |" in table and "| f04 | other | gps_glitch | 39.1 m | 105.4 |" in table
