@@ -81,7 +81,7 @@ def score_log(detector: Detector, tlog: Path, truth: FlightTruth, floors: Mappin
     events: list[Any] = []
     summary = replay(detector.bundle, tapped(), on_event=events.append, aligner=detector.aligner())
     for note in getattr(source, "damage", ()) if say is not None else ():
-        say(f"{tlog}: {note.message()}")
+        say(note.message)
     detections = [Detection(e.fault, truth.t_s(e.t)) for e in events if e.event is EventKind.FAULT_DETECTED]
     reasons = sorted({v["not_applicable"] for v in summary.vehicles.values()})
     not_applicable = ("no vehicle sent ATTITUDE" if not summary.vehicles

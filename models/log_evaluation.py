@@ -14,7 +14,8 @@ Scoring, per flight:
   detection of another class in the window is a wrong-class alarm;
 - a detection before the onset is a false alarm; the fault-free time is the airborne time (takeoff to
   touchdown) of the healthy flights and takeoff to onset of the fault flights (the model does not apply
-  on the ground, so that is where an alarm can come);
+  on the ground, so an alarm can only come in the air); a detection after a fault flight's window is not
+  scored;
 - an "other" flight (GPS glitch, motor loss, gust) counts as claimed a sensor fault when a detection
   comes in its fault window;
 - the headline isolation rate is also given over the flights whose measured error is above the class's

@@ -310,3 +310,14 @@ def test_evaluate_logs_scores_what_the_model_applies_to_and_names_what_it_does_n
     table = md.read_text()
     assert "| sim1 | roll |" in table and "| f04 | other | gps_glitch | 39.1 m | 105.4 |" in table
     assert "n/a (model does not apply)" in table and math.isfinite(sim["delay_s"])
+
+
+def test_a_damaged_tlog_is_scored_on_what_could_be_read_and_said_so(tmp_path: Path) -> None:
+    _sim_fault_flight(tmp_path)
+    tlog = tmp_path / "sim1.tlog"
+    with open(tlog, "ab") as fh:
+        fh.write(tlog.read_bytes()[:12])  # a torn last record
+    result = run("evaluate", "--logs", str(tmp_path), "--json")
+    assert result.exit_code == 0, result.output
+    assert f"evaluate: {tlog} ends mid-record" in result.stderr
+    assert json.loads(result.stdout)["rows"][0]["isolated"]
