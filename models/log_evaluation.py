@@ -379,7 +379,8 @@ class LogEvaluationReport:
     def table(self) -> str:
         """The summary and one row per flight as plain text."""
         s = self.summary
-        lines = [f"model {s['model']}: {s['flights']} flights, {s['scored']} scored"]
+        lines = [f"model {s['model']}: {s['flights']} flight{'s' * (s['flights'] != 1)}, {s['scored']} scored"
+                 + (" (the model applies to none of them)" if s["flights"] and not s["scored"] else "")]
         lines += [f"model does not apply to flight {name}: {reason}" for name, reason in s["not_applicable"].items()]
         floors = ", ".join(f"{c} {f.text()}" for c, f in self.floors.items())
         lines.append(f"noise floor: {floors}")

@@ -310,6 +310,10 @@ def test_evaluate_logs_scores_what_the_model_applies_to_and_names_what_it_does_n
     table = md.read_text()
     assert "| sim1 | roll |" in table and "| f04 | other | gps_glitch | 39.1 m | 105.4 |" in table
     assert "n/a (model does not apply)" in table and math.isfinite(sim["delay_s"])
+    only_sitl = run("evaluate", "--logs", str(sitl))
+    assert only_sitl.exit_code == 0 and only_sitl.stdout.startswith(
+        "model default: 1 flight, 0 scored (the model applies to none of them)\n"
+        "model does not apply to flight f04: autopilot ARDUPILOTMEGA")
 
 
 def test_a_damaged_tlog_is_scored_on_what_could_be_read_and_said_so(tmp_path: Path) -> None:
