@@ -221,9 +221,12 @@ def test_ardupilot_detection_from_a_sitl_tlog_matches_its_truth_file(name: str) 
     recorded from the same flight (its times are the tlog's to within ~20 ms)."""
     path = SITL_LOGS / "faults" / f"{name}.truth.json"
     t, recorded = read_truth(path), json.loads(path.read_text())["ardupilot"]
-    kept = [(m.t_recv - t.unix_s, m.msg) for m in open_source(path.with_name(f"{name}.tlog"))
-            if m.msg.get_type() in AUTOPILOT_MESSAGES]
+    read = list(open_source(path.with_name(f"{name}.tlog")))
+    kept = [(m.t_recv - t.unix_s, m.msg) for m in read if m.msg.get_type() in AUTOPILOT_MESSAGES]
     found = ardupilot_detection(kept, t)
+    # our events' clock (ATTITUDE time_boot_ms) and the autopilot's (tlog time) agree on t_s to within 20 ms
+    offsets = [t.t_s(m.msg.time_boot_ms * 1e-3) - (m.t_recv - t.unix_s) for m in read if m.msg.get_type() == "ATTITUDE"]
+    assert len(offsets) > 1000 and max(map(abs, offsets)) < 0.02
     texts = [s for s in recorded["statustext"] if s["severity"] <= 4 and s["after_onset"]]
     if texts:
         assert found.statustext[1] == texts[0]["text"]
