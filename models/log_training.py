@@ -23,6 +23,7 @@ import numpy as np
 from quadfdi.core.profile import VehicleProfile
 
 from .augment import Calibration, draw, inject, labels
+from .calibration import CALIBRATION_FEATURES, healthy_medians
 from .errors import DataError
 from .flight import Flight
 from .identify import RATE_HZ, decimate, identify_logs, modelled_stretches, split_half, validation_logs
@@ -31,9 +32,8 @@ from .thrust_gate import full_thrust
 from .training import TICK_STRIDE, TrainReport, fit_classifier
 
 Progress = Callable[[str], None]
-#: The features whose healthy 99th percentile (of |value|) is a vehicle's spread per output: the accelerometer
-#: and gyro residuals over about 2-3 s, what an altitude or attitude fault must stand out from.
-CALIBRATION_FEATURES = ("accel2_z", "gyro3raw_roll", "gyro3raw_pitch", "gyro3raw_yaw")
+#: A vehicle's spread per output, which sizes the injected faults: the 99th percentile of |value| of the
+#: calibration features (models.calibration) over its healthy ticks.
 CALIBRATION_PERCENTILE = 99.0
 #: Augmented copies per minute of modelled flight (each with one fault at a random onset).
 COPIES_PER_MINUTE = 20
@@ -104,7 +104,8 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
             p for p, v in zip(parts, side, strict=True) if v):
         raise DataError("too little flight under thrust on the training or the validation logs to train a classifier")
     healthy = [[flight_features(arrays, s) for s in p] for p in parts]
-    calibration = calibrate([x for h, v in zip(healthy, side, strict=True) if not v for x in h])
+    training_healthy = [x for h, v in zip(healthy, side, strict=True) if not v for x in h]
+    calibration = calibrate(training_healthy)
     say("healthy spread (99th percentile of the kinematic residuals): "
         + ", ".join(f"{k} {v:.3g}" for k, v in calibration.to_dict().items()))
     rng = np.random.default_rng(seed)
@@ -136,6 +137,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
                           "validation": [n for n, v in zip(names, side, strict=True) if v]},
                          {"train": int(split["train"].size), "validation": int(split["validation"].size)},
                          time.perf_counter() - start)
-    bundle.info.update(kind="from logs", identify_residual_rms=ident.residual_rms, **{
+    bundle.info.update(kind="from logs", identify_residual_rms=ident.residual_rms,
+                       calibration_median=list(healthy_medians(np.concatenate(training_healthy))), **{
         k: v for k, v in out.to_dict().items() if k != "tick_accuracy"}, train_seconds=round(out.seconds, 1))
     return out

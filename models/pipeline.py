@@ -28,6 +28,7 @@ from quadfdi.core.profile import Autopilot, VehicleProfile
 
 from .align import Aligner
 from .bundle import Bundle
+from .calibration import CALIBRATION_FEATURES, CalibrationWatch
 from .decision import Decider, DecisionRule, Event
 from .residuals import BASE_FEATURES, FEATURES, HW_HORIZONS, ModelArrays, ResidualGenerator
 from .thrust_gate import ThrustGate, full_thrust
@@ -130,6 +131,7 @@ class VehicleState:
     autopilot: int | None = None  # MAV_AUTOPILOT of that HEARTBEAT; None: none seen
     model_autopilots: frozenset[int] | None = None  # the MAV_AUTOPILOTs the model is for; None: any
     gate: ThrustGate | None = None  # which ticks are in the air; None: all
+    calibration: CalibrationWatch | None = None  # the live residual spread against training; None: not watched
 
     @property
     def last_t(self) -> float | None:
@@ -173,9 +175,26 @@ class VehicleState:
                           f"or are lost ({altitude}, {inputs}, {_IMU_MESSAGES})", "alt/inputs/IMU slow")
         if n.slow > 0.5 * n.ticks:
             return Reason(f"ticks (ATTITUDE) arrive slower than the model's {rate_hz:g} Hz", "ATTITUDE too slow")
+        if self.calibration is not None and self.calibration.out:
+            text, short = self.calibration.describe()
+            return Reason(f"out of calibration: {text}; no sensor fault is raised until it is back",
+                          f"out of cal: {short}")
         if n.on_ground == n.ticks:
             return ON_GROUND
         return UNCLASSIFIED if n.classified == 0 else None
+
+
+def calibration_medians(bundle: Bundle) -> tuple[float, ...] | None:
+    """The healthy median |value| of each calibration feature that the model recorded (`train --from-logs`
+    does); None (not watched) for a model without a classifier or without them, as the committed default."""
+    recorded = bundle.info.get("calibration_median")
+    if bundle.mlp is None or not isinstance(recorded, list) or len(recorded) != len(CALIBRATION_FEATURES):
+        return None
+    try:
+        medians = tuple(float(v) for v in recorded)
+    except (TypeError, ValueError):
+        return None
+    return medians if all(m > 0 for m in medians) else None
 
 
 #: A tick is taken at the model rate once this share of the model's period has passed since the last one taken.
@@ -257,6 +276,7 @@ class Pipeline:
         self.vehicles: dict[int, VehicleState] = {}
         #: The autopilots the model was made for (its profile's; a model without one: this project's simulator).
         self.autopilots = AUTOPILOTS[(bundle.profile or VehicleProfile()).autopilot]
+        self._medians = calibration_medians(bundle)
         profile = self.aligner.profile
         self._gate = (full_thrust(profile), profile.airborne_thrust) if profile.airborne_thrust > 0 else None
 
@@ -300,9 +320,10 @@ class Pipeline:
         """The state of vehicle `sysid`, created on its first tick or HEARTBEAT."""
         state = self.vehicles.get(sysid)
         if state is None:
-            state = self.vehicles[sysid] = VehicleState(self._residual_generator(), Decider(self.rule, sysid),
-                                                        model_autopilots=self.autopilots,
-                                                        gate=None if self._gate is None else ThrustGate(*self._gate))
+            state = self.vehicles[sysid] = VehicleState(
+                self._residual_generator(), Decider(self.rule, sysid), model_autopilots=self.autopilots,
+                gate=None if self._gate is None else ThrustGate(*self._gate),
+                calibration=None if self._medians is None else CalibrationWatch(self._medians, self.model.rate_hz))
         return state
 
     def _residual_generator(self) -> ResidualGenerator:
@@ -376,6 +397,10 @@ class Pipeline:
             residual = proba = None
             events = state.decider.update(tick.t, None)
         elif self.bundle.mlp is None:  # residuals only: an identified HW model without a classifier yet
+            residual, proba = raw[:4], None
+            state.classified += 1
+            events = state.decider.update(tick.t, None)
+        elif state.calibration is not None and state.calibration.update(raw):  # not the vehicle trained on
             residual, proba = raw[:4], None
             state.classified += 1
             events = state.decider.update(tick.t, None)

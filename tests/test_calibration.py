@@ -1,0 +1,76 @@
+"""A vehicle whose healthy residuals spread wider than its training is out of calibration: the model says so
+and raises no sensor fault, instead of calling every noisier channel faulty."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from conftest import scenario
+from quadfdi.models.bundle import Bundle
+from quadfdi.models.calibration import CALIBRATION_FEATURES, MIN_S, CalibrationWatch, healthy_medians
+from quadfdi.models.flight import Flight
+from quadfdi.models.pipeline import Pipeline, calibration_medians
+from quadfdi.models.residuals import FEATURES, N_FEATURES, history_needed
+from quadfdi.models.tick import Tick
+from quadfdi.sim.run import simulate
+
+RATE = 10.0
+MEDIANS = (0.1, 0.005, 0.005, 0.02)
+
+
+def _rows(rng: np.random.Generator, n: int, scale: tuple[float, ...]) -> np.ndarray:
+    raw = np.zeros((n, N_FEATURES))
+    for j, f in enumerate(CALIBRATION_FEATURES):
+        raw[:, FEATURES.index(f)] = rng.standard_normal(n) * MEDIANS[j] / 0.6745 * scale[j]
+    return raw
+
+
+def test_the_watch_trips_on_a_wider_spread_and_comes_back() -> None:
+    rng = np.random.default_rng(1)
+    watch = CalibrationWatch(MEDIANS, RATE)
+    window = 300  # WINDOW_S at RATE
+    assert not any(watch.update(r) for r in _rows(rng, 2 * window, (1, 1, 1, 1)))
+    assert np.all(np.abs(watch.ratios - 1.0) < 0.2)
+    states = [watch.update(r) for r in _rows(rng, 2 * window, (1, 4, 1, 1))]
+    assert not states[0] and states[-1]
+    text, short = watch.describe()
+    assert text.startswith("roll residual spread ") and text.endswith("x training") and short.startswith("roll ")
+    assert 3.0 <= float(short.split()[1].rstrip("x")) <= 5.0
+    states = [watch.update(r) for r in _rows(rng, 2 * window, (1, 1, 1, 1))]
+    assert states[0] and not states[-1]
+
+
+def test_medians_come_from_healthy_rows_or_the_classifier_scaling() -> None:
+    rng = np.random.default_rng(2)
+    assert np.allclose(healthy_medians(_rows(rng, 20000, (1, 1, 1, 1))), MEDIANS, rtol=0.05)
+    default = Bundle.load(None)
+    assert calibration_medians(default) is None  # the committed default records none: not watched
+    default.info["calibration_median"] = list(MEDIANS)
+    assert calibration_medians(default) == MEDIANS
+    default.info["calibration_median"] = [0.1, "x", 0.1, 0.1]
+    assert calibration_medians(default) is None
+
+
+def test_a_vehicle_far_noisier_than_training_is_out_of_calibration_not_faulty() -> None:
+    """The default model, given calibration medians, on a flight with 15x the example's angle noise (without the watch it raised pitch at
+    9.4 s and roll at 22.2 s): the watch trips once it can judge (10 s of classified ticks, so 17 s into the
+    flight; the pitch alarm at 9.4 s comes before that, the caveat of MIN_S), and nothing is raised after."""
+    noise = {"z": 0.01, "roll": 0.045, "pitch": 0.045, "yaw": 0.045}
+    flight = Flight.from_log(simulate(scenario(duration_s=90.0, noise_std=noise)))
+    bundle = Bundle.load(None)  # with the medians its own scaling implies (a normal variable's median |x|)
+    bundle.info["calibration_median"] = [0.6745 * float(bundle.std[bundle.features.index(f)])
+                                         for f in CALIBRATION_FEATURES]
+    pipeline = Pipeline(bundle)
+    out_since, events = None, []
+    for k in range(flight.n):
+        taken = pipeline.tick(Tick(1, float(flight.t[k]), flight.y[k], flight.gyro[k], flight.accel[k], flight.u[k],
+                                   bool(flight.reset[k])))
+        state = pipeline.vehicles[1]
+        if out_since is None and state.calibration.out:
+            out_since = flight.t[k]
+        if taken is not None and out_since is not None:
+            events += [e for e in taken.events if e.event.value == "fault_detected"]
+    assert out_since is not None and out_since <= history_needed(RATE) / RATE + MIN_S + 1.0  # classified ticks
+    reason = pipeline.applicability(pipeline.vehicles[1])
+    assert reason.startswith("out of calibration: ") and len(reason.short) <= 50
+    assert not events
