@@ -52,9 +52,10 @@ def test_medians_come_from_healthy_rows_or_the_classifier_scaling() -> None:
 
 
 def test_a_vehicle_far_noisier_than_training_is_out_of_calibration_not_faulty() -> None:
-    """The default model, given calibration medians, on a flight with 15x the example's angle noise (without the watch it raised pitch at
-    9.4 s and roll at 22.2 s): the watch trips once it can judge (10 s of classified ticks, so 17 s into the
-    flight; the pitch alarm at 9.4 s comes before that, the caveat of MIN_S), and nothing is raised after."""
+    """The default model, given calibration medians, on a flight with 15x the example's angle noise (without
+    the watch it raised pitch at 9.4 s and roll at 22.2 s): the watch trips once it can judge (10 s of
+    classified ticks, 17 s into the flight; the pitch alarm at 9.4 s comes before that, the caveat of
+    MIN_S), and nothing is raised after."""
     noise = {"z": 0.01, "roll": 0.045, "pitch": 0.045, "yaw": 0.045}
     flight = Flight.from_log(simulate(scenario(duration_s=90.0, noise_std=noise)))
     bundle = Bundle.load(None)  # with the medians its own scaling implies (a normal variable's median |x|)
