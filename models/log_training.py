@@ -37,6 +37,9 @@ Progress = Callable[[str], None]
 CALIBRATION_PERCENTILE = 99.0
 #: Augmented copies per minute of modelled flight (each with one fault at a random onset).
 COPIES_PER_MINUTE = 20
+#: L-BFGS iterations without a better validation loss before training stops (the best weights are kept): the
+#: validation logs are other flights, and past this the classifier learns the training flights, not the vehicle.
+PATIENCE = 50
 #: The least scale of each feature kind (m, rad): what float32 telemetry resolves, not a vehicle's spread
 #: (which sets the scale above it; the simulator's SCALE_FLOOR would hide a quiet vehicle's faults).
 SCALE_FLOOR = {"gyro": 1e-4, "accel": 1e-3, "hw": 1e-3, "stuck": 0.1}
@@ -128,7 +131,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     held = np.isin(part_of, val_parts)
     split = {"train": np.flatnonzero(~held), "validation": np.flatnonzero(held)}
     report = fit_classifier(ident.model, rows, seed=seed, hidden=hidden, progress=say, split=split, floor=SCALE_FLOOR,
-                            features=FEATURES)
+                            features=FEATURES, patience=PATIENCE)
     bundle = report.bundle
     bundle.profile = profile
     minutes = {name: round(sum(s.t[-1] - s.t[0] for s in p) / 60.0, 2) for name, p in zip(names, parts, strict=True)}

@@ -126,11 +126,11 @@ def train(*, seed: int = 7, n_fault: int = 960, n_free: int = 240, baseline: boo
 def fit_classifier(hw: HammersteinWiener, rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]], *, seed: int,
                    baseline: bool = False, hidden: int = 16, progress: Progress | None = None,
                    split: dict[str, np.ndarray] | None = None, floor: dict[str, float] | None = None,
-                   features: tuple[str, ...] | None = None) -> TrainReport:
+                   features: tuple[str, ...] | None = None, patience: int | None = None) -> TrainReport:
     """Split the flights' rows (by default 70/15/15 by flight; `split`: the row sets of "train", "validation"
     and any other named part), scale (each feature by its healthy spread on the training part, at least
     its kind's `floor`, by default SCALE_FLOOR), train the MLP on `features` (by default DEFAULT_FEATURES) and
-    measure tick accuracy."""
+    measure tick accuracy; `patience`: stop after that many iterations without a better validation loss."""
     say = progress or (lambda _msg: None)
     start = time.perf_counter()
     if split is None:
@@ -163,7 +163,7 @@ def fit_classifier(hw: HammersteinWiener, rows: list[tuple[np.ndarray, np.ndarra
             say(f"  iteration {it}: loss {loss:.4f}" + (f", validation {val:.4f}" if val is not None else ""))
 
     bundle.mlp.fit(bundle.scale(x_tr)[keep_tr], y_tr[keep_tr], X_val=bundle.scale(x_va)[keep_va],
-                   y_val=y_va[keep_va], seed=seed, optimizer="lbfgs", epochs=300, progress=report)
+                   y_val=y_va[keep_va], seed=seed, optimizer="lbfgs", epochs=300, progress=report, patience=patience)
     accuracy = {}
     for name, idx in split.items():
         x, y, w = stack(idx)
