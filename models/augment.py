@@ -44,8 +44,8 @@ class Kind(StrEnum):
 SENSOR_KINDS = tuple(k for k in Kind if k is not Kind.INPUT)
 #: Magnitudes as multiples of the channel's healthy spread, per kind: (low, high), drawn log-uniform.
 #: DRIFT is per second, NOISE the added std.
-SIZE_RANGE = {Kind.ABRUPT: (2.0, 30.0), Kind.LAGGED: (2.0, 30.0), Kind.DRIFT: (0.2, 3.0), Kind.STUCK: (1.0, 1.0),
-              Kind.NOISE: (1.0, 10.0), Kind.SCALE: (2.0, 30.0), Kind.INTERMITTENT: (2.0, 30.0),
+SIZE_RANGE = {Kind.ABRUPT: (2.0, 60.0), Kind.LAGGED: (2.0, 60.0), Kind.DRIFT: (0.2, 6.0), Kind.STUCK: (1.0, 1.0),
+              Kind.NOISE: (1.0, 20.0), Kind.SCALE: (2.0, 60.0), Kind.INTERMITTENT: (2.0, 60.0),
               Kind.INPUT: (0.5, 100.0)}
 #: Ticks of the first SETTLE_S after onset, and ticks where the fault has moved the output by less than
 #: VISIBLE spreads, are not taught (weight 0): the classifier is not asked to guess.

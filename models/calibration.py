@@ -21,9 +21,10 @@ from quadfdi.core.names import OUTPUTS
 
 from .residuals import FEATURES
 
-#: The residual per output (z, roll, pitch, yaw) whose spread is watched: the accelerometer and gyro windows of
-#: about 2-3 s, what a fault in that output must stand out from.
-CALIBRATION_FEATURES = ("accel2_z", "gyro3raw_roll", "gyro3raw_pitch", "gyro3raw_yaw")
+#: The residual per output (z, roll, pitch, yaw) whose spread is watched: the shortest accelerometer and gyro
+#: windows (0.2 and 0.5 s ahead), mostly the sensors' own noise: the smallest step a fault in that output
+#: makes stand out.
+CALIBRATION_FEATURES = ("accel0.2_z", "gyro0.5_roll", "gyro0.5_pitch", "gyro0.5_yaw")
 _INDEX = np.array([FEATURES.index(f) for f in CALIBRATION_FEATURES], np.int64)
 WINDOW_S = 30.0
 #: The watch judges once it holds this much (its window's median over what it holds): the first seconds
@@ -68,3 +69,32 @@ class CalibrationWatch:
         ratios = self.ratios if self.ratios is not None else np.zeros(len(OUTPUTS))
         j = int(np.argmax(ratios))
         return f"{OUTPUTS[j]} residual spread {ratios[j]:.1f}x training", f"{OUTPUTS[j]} {ratios[j]:.1f}x"
+
+
+#: A class's evidence counts only on ticks where one of its output's residuals (scaled) is beyond this percentile
+#: of the healthy ticks' largest: the decision threshold in the vehicle's own units, per output.
+EVIDENCE_PERCENTILE = 99.9
+_RESIDUAL_KINDS = ("hw", "gyro", "accel", "stepscan")
+
+
+def channel_columns(features: Sequence[str]) -> list[np.ndarray]:
+    """Per output (z, roll, pitch, yaw), the positions in `features` of its residuals (HW, kinematic, step scan)."""
+    return [np.array([i for i, f in enumerate(features) if f.endswith(f"_{o}") and f.startswith(_RESIDUAL_KINDS)],
+                     np.int64) for o in OUTPUTS]
+
+
+def evidence_gates(scaled: np.ndarray, features: Sequence[str]) -> tuple[float, ...]:
+    """Per output, the EVIDENCE_PERCENTILE of the largest |scaled residual| of that output over healthy rows."""
+    return tuple(float(np.percentile(np.abs(scaled[:, cols]).max(axis=1), EVIDENCE_PERCENTILE)) if cols.size
+                 else 0.0 for cols in channel_columns(features))
+
+
+def gate(proba: np.ndarray, scaled: np.ndarray, columns: list[np.ndarray], gates: Sequence[float]) -> np.ndarray:
+    """The class probabilities with each sensor class whose output's residuals are all within its gate moved to
+    the healthy class: a classifier's guess is no evidence where nothing stands out of the vehicle's noise."""
+    out = proba.copy()
+    for j, (cols, g) in enumerate(zip(columns, gates, strict=True)):
+        if cols.size and np.max(np.abs(scaled[cols])) < g:
+            out[0] += out[j + 1]
+            out[j + 1] = 0.0
+    return out

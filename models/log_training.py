@@ -4,7 +4,10 @@
    under thrust, split by whole logs).
 2. Calibrate to the vehicle: its healthy spread per output (`Calibration`, from the estimation logs'
    kinematic residuals) sizes the injected faults, and the classifier's inputs are scaled by each
-   feature's healthy spread on those logs, so a noisier channel is not a faulty one.
+   feature's healthy spread on those logs, so a noisier channel is not a faulty one. The model records
+   the healthy medians the live spread is watched against, and per output the evidence gate (the 99.9th
+   percentile of its largest scaled residual on the validation logs' healthy ticks): a class counts as
+   evidence only where its output stands out of that (models.calibration).
 3. Augment: every modelled stretch of every log is featurised as it is (healthy) and in copies with one
    injected fault each (models.augment), the same kernels the live pipeline runs.
 4. Train the MLP (models.training.fit_classifier) with the same split by whole logs as the
@@ -23,7 +26,7 @@ import numpy as np
 from quadfdi.core.profile import VehicleProfile
 
 from .augment import Calibration, draw, inject, labels
-from .calibration import CALIBRATION_FEATURES, healthy_medians
+from .calibration import CALIBRATION_FEATURES, evidence_gates, healthy_medians
 from .errors import DataError
 from .flight import Flight
 from .identify import RATE_HZ, decimate, identify_logs, modelled_stretches, split_half, validation_logs
@@ -134,6 +137,9 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
                             features=FEATURES, patience=PATIENCE)
     bundle = report.bundle
     bundle.profile = profile
+    held_healthy = np.concatenate([x for h, v in zip(healthy, side, strict=True) if v for x in h])
+    held_healthy = held_healthy[np.all(np.isfinite(held_healthy[:, bundle.index]), axis=1)]
+    gates = evidence_gates(bundle.scale(held_healthy), bundle.features)  # on flights the classifier never saw
     minutes = {name: round(sum(s.t[-1] - s.t[0] for s in p) / 60.0, 2) for name, p in zip(names, parts, strict=True)}
     out = LogTrainReport(report, calibration, minutes,
                          {"estimation": [n for n, v in zip(names, side, strict=True) if not v],
@@ -141,6 +147,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
                          {"train": int(split["train"].size), "validation": int(split["validation"].size)},
                          time.perf_counter() - start)
     bundle.info.update(kind="from logs", identify_residual_rms=ident.residual_rms,
-                       calibration_median=list(healthy_medians(np.concatenate(training_healthy))), **{
+                       calibration_median=list(healthy_medians(np.concatenate(training_healthy))),
+                       evidence_gate=list(gates), **{
         k: v for k, v in out.to_dict().items() if k != "tick_accuracy"}, train_seconds=round(out.seconds, 1))
     return out

@@ -28,7 +28,7 @@ from quadfdi.core.profile import Autopilot, VehicleProfile
 
 from .align import Aligner
 from .bundle import Bundle
-from .calibration import CALIBRATION_FEATURES, CalibrationWatch
+from .calibration import CALIBRATION_FEATURES, CalibrationWatch, channel_columns, gate
 from .decision import Decider, DecisionRule, Event
 from .residuals import BASE_FEATURES, FEATURES, HW_HORIZONS, ModelArrays, ResidualGenerator
 from .thrust_gate import ThrustGate, full_thrust
@@ -187,14 +187,20 @@ class VehicleState:
 def calibration_medians(bundle: Bundle) -> tuple[float, ...] | None:
     """The healthy median |value| of each calibration feature that the model recorded (`train --from-logs`
     does); None (not watched) for a model without a classifier or without them, as the committed default."""
-    recorded = bundle.info.get("calibration_median")
+    return _recorded(bundle, "calibration_median")
+
+
+def _recorded(bundle: Bundle, key: str) -> tuple[float, ...] | None:
+    """One positive number per output that a model with a classifier recorded under `key` in its manifest;
+    None where it has none (the committed default: not calibrated that way)."""
+    recorded = bundle.info.get(key)
     if bundle.mlp is None or not isinstance(recorded, list) or len(recorded) != len(CALIBRATION_FEATURES):
         return None
     try:
-        medians = tuple(float(v) for v in recorded)
+        values = tuple(float(v) for v in recorded)
     except (TypeError, ValueError):
         return None
-    return medians if all(m > 0 for m in medians) else None
+    return values if all(v > 0 for v in values) else None
 
 
 #: A tick is taken at the model rate once this share of the model's period has passed since the last one taken.
@@ -277,6 +283,8 @@ class Pipeline:
         #: The autopilots the model was made for (its profile's; a model without one: this project's simulator).
         self.autopilots = AUTOPILOTS[(bundle.profile or VehicleProfile()).autopilot]
         self._medians = calibration_medians(bundle)
+        self._gates = _recorded(bundle, "evidence_gate")
+        self._columns = channel_columns(bundle.features)
         profile = self.aligner.profile
         self._gate = (full_thrust(profile), profile.airborne_thrust) if profile.airborne_thrust > 0 else None
 
@@ -406,7 +414,10 @@ class Pipeline:
             events = state.decider.update(tick.t, None)
         else:
             residual = raw[:4]
-            proba = self.bundle.mlp.predict_proba_one(self.bundle.scale(raw))
+            scaled = self.bundle.scale(raw)
+            proba = self.bundle.mlp.predict_proba_one(scaled)
+            if self._gates is not None:
+                proba = gate(proba, scaled, self._columns, self._gates)
             state.classified += 1
             events = state.decider.update(tick.t, proba, raw[_STEP_INDEX])
         state.events.extend(events)

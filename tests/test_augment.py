@@ -72,6 +72,6 @@ def test_draws_are_sized_by_the_calibration_and_deterministic() -> None:
         f = draw(rng, flight, CAL, margin_s=12.0)
         assert 12.0 <= f.onset_s <= 115.0
         if f.kind is Kind.ABRUPT:
-            assert 2.0 * CAL.spread[f.output] <= abs(f.magnitude) <= 30.0 * CAL.spread[f.output]
+            assert 2.0 * CAL.spread[f.output] <= abs(f.magnitude) <= 60.0 * CAL.spread[f.output]
     assert {draw(rng, flight, CAL).kind for _ in range(300)} == set(Kind)
     assert len(SENSOR_KINDS) == 7

@@ -4,10 +4,19 @@ and raises no sensor fault, instead of calling every noisier channel faulty."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from conftest import scenario
 from quadfdi.models.bundle import Bundle
-from quadfdi.models.calibration import CALIBRATION_FEATURES, MIN_S, CalibrationWatch, healthy_medians
+from quadfdi.models.calibration import (
+    CALIBRATION_FEATURES,
+    MIN_S,
+    CalibrationWatch,
+    channel_columns,
+    evidence_gates,
+    gate,
+    healthy_medians,
+)
 from quadfdi.models.flight import Flight
 from quadfdi.models.pipeline import Pipeline, calibration_medians
 from quadfdi.models.residuals import FEATURES, N_FEATURES, history_needed
@@ -75,3 +84,32 @@ def test_a_vehicle_far_noisier_than_training_is_out_of_calibration_not_faulty() 
     reason = pipeline.applicability(pipeline.vehicles[1])
     assert reason.startswith("out of calibration: ") and len(reason.short) <= 50
     assert not events
+
+
+def test_channel_columns_are_each_outputs_residuals() -> None:
+    cols = channel_columns(FEATURES)
+    names = [[FEATURES[i] for i in c] for c in cols]
+    assert "accel0.2_z" in names[0] and "stepscan_z" in names[0] and "hw0.3_z" in names[0]
+    assert "noise_z" not in names[0] and "activity_z" not in names[0] and "gyro0.5_roll" not in names[0]
+    assert set(names[1]) == {f for f in FEATURES if f.endswith("_roll") and f.startswith(("hw", "gyro"))}
+
+
+def test_a_class_whose_residuals_stay_in_the_noise_is_no_evidence() -> None:
+    features = ("hw0.3_z", "gyro0.5_roll", "gyro0.5_pitch", "gyro0.5_yaw")
+    cols = channel_columns(features)
+    rng = np.random.default_rng(3)
+    healthy = rng.standard_normal((100_000, 4))
+    gates = evidence_gates(healthy, features)
+    assert np.allclose(gates, 3.29, atol=0.1)  # the 99.9th percentile of |N(0, 1)|
+    proba = np.array([0.05, 0.05, 0.8, 0.05, 0.05])
+    quiet = gate(proba, np.array([0.5, 1.0, 2.0, 0.1]), cols, gates)
+    assert quiet[0] == pytest.approx(1.0) and not quiet[1:].any()  # nothing stands out: all healthy
+    loud = gate(proba, np.array([4.0, 5.0, 2.0, 0.1]), cols, gates)  # z and roll stand out
+    assert loud[1] == 0.05 and loud[2] == 0.8 and loud[3] == loud[4] == 0.0 and loud[0] == pytest.approx(0.15)
+
+
+def test_the_pipeline_gates_only_a_model_that_recorded_gates() -> None:
+    bundle = Bundle.load(None)
+    assert Pipeline(bundle)._gates is None
+    bundle.info["evidence_gate"] = [4.0, 7.0, 8.0, 17.0]
+    assert Pipeline(bundle)._gates == (4.0, 7.0, 8.0, 17.0)
