@@ -42,6 +42,8 @@ class Kind(StrEnum):
 
 
 SENSOR_KINDS = tuple(k for k in Kind if k is not Kind.INPUT)
+#: The kinds that change the output slowly: sized in the slow spread (`Calibration`), the others in the step one.
+SLOW_KINDS = frozenset({Kind.LAGGED, Kind.DRIFT})
 #: Magnitudes as multiples of the channel's healthy spread, per kind: (low, high), drawn log-uniform.
 #: DRIFT is per second, NOISE the added std.
 SIZE_RANGE = {Kind.ABRUPT: (2.0, 60.0), Kind.LAGGED: (2.0, 60.0), Kind.DRIFT: (0.2, 6.0), Kind.STUCK: (1.0, 1.0),
@@ -56,13 +58,21 @@ STEP_VISIBLE_S = 6.0
 
 @dataclass(frozen=True)
 class Calibration:
-    """A vehicle's healthy spread per output (z m, roll/pitch/yaw rad): what fault sizes are measured in."""
+    """A vehicle's healthy spread per output (z m, roll/pitch/yaw rad), what fault sizes are measured in: `step`,
+    of the shortest residual windows (what a step must stand out from), and `slow`, of the windows of 2-3 s
+    (what a drift or an estimator's slow convergence must stand out from)."""
 
-    spread: tuple[float, float, float, float]
+    step: tuple[float, float, float, float]
+    slow: tuple[float, float, float, float]
 
-    def to_dict(self) -> dict[str, float]:
+    def unit(self, kind: Kind, output: int) -> float:
+        """The spread a fault of `kind` on `output` is sized in."""
+        return (self.slow if kind in SLOW_KINDS else self.step)[output]
+
+    def to_dict(self) -> dict[str, dict[str, float]]:
         """Per output name, for the model's manifest."""
-        return {o: round(float(s), 6) for o, s in zip(OUTPUTS, self.spread, strict=True)}
+        return {name: {o: round(float(s), 6) for o, s in zip(OUTPUTS, values, strict=True)}
+                for name, values in (("step", self.step), ("slow", self.slow))}
 
 
 @dataclass(frozen=True)
@@ -94,7 +104,7 @@ def draw(rng: np.random.Generator, flight: Flight, calibration: Calibration, kin
         return Injection(output, kind, onset, float(rng.choice([-1.0, 1.0]) * _log_uniform(rng, *SIZE_RANGE[kind])))
     output = int(rng.integers(0, 4))
     low, high = SIZE_RANGE[kind]
-    size = _log_uniform(rng, low, high) * calibration.spread[output]
+    size = _log_uniform(rng, low, high) * calibration.unit(kind, output)
     sign = 1.0 if kind in (Kind.NOISE, Kind.STUCK) else float(rng.choice([-1.0, 1.0]))
     return Injection(output, kind, onset, sign * size, tau_s=float(rng.uniform(1.0, 10.0)),
                      period_s=float(rng.uniform(2.0, 10.0)))
@@ -152,5 +162,5 @@ def labels(flight: Flight, faulty: Flight, fault: Injection, calibration: Calibr
         effect = np.where(np.mod(since, 0.5 * fault.period_s) < STEP_VISIBLE_S, effect, 0.0)
     elif fault.kind is Kind.NOISE:
         effect = np.full(flight.n, np.inf)
-    w[on & ((since < SETTLE_S) | (effect < VISIBLE * calibration.spread[fault.output]))] = 0.0
+    w[on & ((since < SETTLE_S) | (effect < VISIBLE * calibration.unit(fault.kind, fault.output)))] = 0.0
     return y, w

@@ -21,10 +21,10 @@ from quadfdi.core.names import OUTPUTS
 
 from .residuals import FEATURES
 
-#: The residual per output (z, roll, pitch, yaw) whose spread is watched: the shortest accelerometer and gyro
-#: windows (0.2 and 0.5 s ahead), mostly the sensors' own noise: the smallest step a fault in that output
-#: makes stand out.
-CALIBRATION_FEATURES = ("accel0.2_z", "gyro0.5_roll", "gyro0.5_pitch", "gyro0.5_yaw")
+#: The residual per output (z, roll, pitch, yaw) whose spread is watched: the accelerometer and gyro windows of
+#: about 2-3 s, what a fault in that output must stand out from (the shortest windows' spread is float32
+#: rounding on a quiet vehicle, too small a unit to compare two flights by).
+CALIBRATION_FEATURES = ("accel2_z", "gyro3raw_roll", "gyro3raw_pitch", "gyro3raw_yaw")
 _INDEX = np.array([FEATURES.index(f) for f in CALIBRATION_FEATURES], np.int64)
 WINDOW_S = 30.0
 #: The watch judges once it holds this much (its window's median over what it holds): the first seconds
@@ -33,10 +33,11 @@ MIN_S = 10.0
 OUT_RATIO, BACK_RATIO = 3.0, 2.0
 
 
-def healthy_medians(raw: np.ndarray) -> tuple[float, ...]:
-    """The median |value| of each calibration feature over healthy raw feature rows (N, N_FEATURES)."""
+def healthy_medians(raw: np.ndarray) -> dict[str, float]:
+    """The median |value| of each calibration feature over healthy raw feature rows (N, N_FEATURES), by name
+    (as a model records them: medians of other features are no calibration)."""
     cols = np.abs(raw[:, _INDEX])
-    return tuple(float(np.nanmedian(cols[:, j])) for j in range(len(OUTPUTS)))
+    return {f: float(np.nanmedian(cols[:, j])) for j, f in enumerate(CALIBRATION_FEATURES)}
 
 
 class CalibrationWatch:

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from quadfdi.core.names import OUTPUTS
 from quadfdi.core.profile import VehicleProfile
 
 from .augment import Calibration, draw, inject, labels
@@ -35,9 +36,11 @@ from .thrust_gate import full_thrust
 from .training import TICK_STRIDE, TrainReport, fit_classifier
 
 Progress = Callable[[str], None]
-#: A vehicle's spread per output, which sizes the injected faults: the 99th percentile of |value| of the
-#: calibration features (models.calibration) over its healthy ticks.
+#: A vehicle's spread per output, which sizes the injected faults: the 99th percentile of |value| over its
+#: healthy ticks of the shortest residual windows (steps) and of the calibration features (models.calibration:
+#: 2-3 s windows; slow faults).
 CALIBRATION_PERCENTILE = 99.0
+STEP_FEATURES = ("accel0.2_z", "gyro0.5_roll", "gyro0.5_pitch", "gyro0.5_yaw")
 #: Augmented copies per minute of modelled flight (each with one fault at a random onset).
 COPIES_PER_MINUTE = 20
 #: L-BFGS iterations without a better validation loss before training stops (the best weights are kept): the
@@ -69,15 +72,18 @@ class LogTrainReport:
 def calibrate(features: list[np.ndarray]) -> Calibration:
     """The vehicle's healthy spread per output from the featurised healthy stretches."""
     stack = np.concatenate(features) if features else np.zeros((0, len(FEATURES)))
-    cols = [FEATURES.index(f) for f in CALIBRATION_FEATURES]
-    spread = []
-    for c in cols:
-        x = np.abs(stack[:, c])
-        x = x[np.isfinite(x)]
-        if x.size < 100:
-            raise DataError("too little clean flight under thrust to calibrate to the vehicle (need 10 s)")
-        spread.append(float(np.percentile(x, CALIBRATION_PERCENTILE)))
-    return Calibration(tuple(spread))
+
+    def spread(names: tuple[str, ...]) -> tuple[float, ...]:
+        out = []
+        for name in names:
+            x = np.abs(stack[:, FEATURES.index(name)])
+            x = x[np.isfinite(x)]
+            if x.size < 100:
+                raise DataError("too little clean flight under thrust to calibrate to the vehicle (need 10 s)")
+            out.append(float(np.percentile(x, CALIBRATION_PERCENTILE)))
+        return tuple(out)
+
+    return Calibration(spread(STEP_FEATURES), spread(CALIBRATION_FEATURES))
 
 
 def _rows(arrays: ModelArrays, flight: Flight, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray,
@@ -112,8 +118,9 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     healthy = [[flight_features(arrays, s) for s in p] for p in parts]
     training_healthy = [x for h, v in zip(healthy, side, strict=True) if not v for x in h]
     calibration = calibrate(training_healthy)
-    say("healthy spread (99th percentile of the kinematic residuals): "
-        + ", ".join(f"{k} {v:.3g}" for k, v in calibration.to_dict().items()))
+    say("healthy spread (99th percentile of the kinematic residuals; steps, slow changes): "
+        + ", ".join(f"{o} {a:.3g}, {b:.3g}" for o, a, b in zip(OUTPUTS, calibration.step, calibration.slow,
+                                                             strict=True)))
     rng = np.random.default_rng(seed)
     rows, part_of = [], []
     for i, (stretches, feats) in enumerate(zip(parts, healthy, strict=True)):
@@ -147,7 +154,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
                          {"train": int(split["train"].size), "validation": int(split["validation"].size)},
                          time.perf_counter() - start)
     bundle.info.update(kind="from logs", identify_residual_rms=ident.residual_rms,
-                       calibration_median=list(healthy_medians(np.concatenate(training_healthy))),
+                       calibration_median=healthy_medians(np.concatenate(training_healthy)),
                        evidence_gate=list(gates), **{
         k: v for k, v in out.to_dict().items() if k != "tick_accuracy"}, train_seconds=round(out.seconds, 1))
     return out

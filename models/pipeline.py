@@ -187,7 +187,10 @@ class VehicleState:
 def calibration_medians(bundle: Bundle) -> tuple[float, ...] | None:
     """The healthy median |value| of each calibration feature that the model recorded (`train --from-logs`
     does); None (not watched) for a model without a classifier or without them, as the committed default."""
-    return _recorded(bundle, "calibration_median")
+    recorded = bundle.info.get("calibration_median")
+    if bundle.mlp is None or not isinstance(recorded, dict):
+        return None
+    return _positive([recorded.get(f) for f in CALIBRATION_FEATURES])
 
 
 def _recorded(bundle: Bundle, key: str) -> tuple[float, ...] | None:
@@ -196,11 +199,14 @@ def _recorded(bundle: Bundle, key: str) -> tuple[float, ...] | None:
     recorded = bundle.info.get(key)
     if bundle.mlp is None or not isinstance(recorded, list) or len(recorded) != len(CALIBRATION_FEATURES):
         return None
-    try:
-        values = tuple(float(v) for v in recorded)
-    except (TypeError, ValueError):
+    return _positive(recorded)
+
+
+def _positive(values: list) -> tuple[float, ...] | None:
+    """The values as floats when every one is a positive number, else None."""
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) and v > 0 for v in values):
         return None
-    return values if all(v > 0 for v in values) else None
+    return tuple(float(v) for v in values)
 
 
 #: A tick is taken at the model rate once this share of the model's period has passed since the last one taken.

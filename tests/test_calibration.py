@@ -51,12 +51,16 @@ def test_the_watch_trips_on_a_wider_spread_and_comes_back() -> None:
 
 def test_medians_come_from_healthy_rows_or_the_classifier_scaling() -> None:
     rng = np.random.default_rng(2)
-    assert np.allclose(healthy_medians(_rows(rng, 20000, (1, 1, 1, 1))), MEDIANS, rtol=0.05)
+    medians = healthy_medians(_rows(rng, 20000, (1, 1, 1, 1)))
+    assert list(medians) == list(CALIBRATION_FEATURES)
+    assert np.allclose(list(medians.values()), MEDIANS, rtol=0.05)
     default = Bundle.load(None)
     assert calibration_medians(default) is None  # the committed default records none: not watched
-    default.info["calibration_median"] = list(MEDIANS)
+    default.info["calibration_median"] = dict(zip(CALIBRATION_FEATURES, MEDIANS, strict=True))
     assert calibration_medians(default) == MEDIANS
-    default.info["calibration_median"] = [0.1, "x", 0.1, 0.1]
+    default.info["calibration_median"] = {**default.info["calibration_median"], "gyro3raw_roll": "x"}
+    assert calibration_medians(default) is None
+    default.info["calibration_median"] = {"gyro0.5_roll": 0.1}  # medians of other features: not calibrated
     assert calibration_medians(default) is None
 
 
@@ -68,8 +72,8 @@ def test_a_vehicle_far_noisier_than_training_is_out_of_calibration_not_faulty() 
     noise = {"z": 0.01, "roll": 0.045, "pitch": 0.045, "yaw": 0.045}
     flight = Flight.from_log(simulate(scenario(duration_s=90.0, noise_std=noise)))
     bundle = Bundle.load(None)  # with the medians its own scaling implies (a normal variable's median |x|)
-    bundle.info["calibration_median"] = [0.6745 * float(bundle.std[bundle.features.index(f)])
-                                         for f in CALIBRATION_FEATURES]
+    bundle.info["calibration_median"] = {f: 0.6745 * float(bundle.std[bundle.features.index(f)])
+                                         for f in CALIBRATION_FEATURES}
     pipeline = Pipeline(bundle)
     out_since, events = None, []
     for k in range(flight.n):
