@@ -28,6 +28,7 @@ from quadfdi.models.log_evaluation import (
     ardupilot_detection,
     score_flight,
 )
+from quadfdi.models.pipeline import OUT_OF_CALIBRATION
 
 from .monitor import replay
 from .sources import Message, open_source
@@ -84,6 +85,12 @@ def score_log(detector: Detector, tlog: Path, truth: FlightTruth, floors: Mappin
         say(note.message)
     detections = [Detection(e.fault, truth.t_s(e.t)) for e in events if e.event is EventKind.FAULT_DETECTED]
     reasons = sorted({v["not_applicable"] for v in summary.vehicles.values()})
+    for reason in [r for r in reasons if r is not None and r.startswith(OUT_OF_CALIBRATION)]:
+        # the model applied: it stopped raising sensor faults for part of the flight (a long fault spreads
+        # the residuals too); what it raised is scored
+        if say is not None:
+            say(f"{truth.name}: {reason} for most of the flight; scored on what was raised")
+        reasons[reasons.index(reason)] = None
     not_applicable = ("no vehicle sent ATTITUDE" if not summary.vehicles
                       else "; ".join(reasons) if None not in reasons else None)
     ardupilot = None

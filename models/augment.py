@@ -42,12 +42,11 @@ class Kind(StrEnum):
 
 
 SENSOR_KINDS = tuple(k for k in Kind if k is not Kind.INPUT)
-#: The kinds that change the output slowly: sized in the slow spread (`Calibration`), the others in the step one.
-SLOW_KINDS = frozenset({Kind.LAGGED, Kind.DRIFT})
-#: Magnitudes as multiples of the channel's healthy spread, per kind: (low, high), drawn log-uniform.
-#: DRIFT is per second, NOISE the added std.
-SIZE_RANGE = {Kind.ABRUPT: (2.0, 60.0), Kind.LAGGED: (2.0, 60.0), Kind.DRIFT: (0.2, 6.0), Kind.STUCK: (1.0, 1.0),
-              Kind.NOISE: (1.0, 20.0), Kind.SCALE: (2.0, 60.0), Kind.INTERMITTENT: (2.0, 60.0),
+#: Magnitudes as multiples of the channel's healthy spread, per kind: (low, high), drawn log-uniform; the
+#: spread is, at random for each fault, the step or the slow one of `Calibration` (which a vehicle's faults
+#: are better measured in differs by vehicle: both are taught). DRIFT is per second, NOISE the added std.
+SIZE_RANGE = {Kind.ABRUPT: (2.0, 30.0), Kind.LAGGED: (2.0, 30.0), Kind.DRIFT: (0.2, 3.0), Kind.STUCK: (1.0, 1.0),
+              Kind.NOISE: (1.0, 10.0), Kind.SCALE: (2.0, 30.0), Kind.INTERMITTENT: (2.0, 30.0),
               Kind.INPUT: (0.5, 100.0)}
 #: Ticks of the first SETTLE_S after onset, and ticks where the fault has moved the output by less than
 #: VISIBLE spreads, are not taught (weight 0): the classifier is not asked to guess.
@@ -65,10 +64,6 @@ class Calibration:
     step: tuple[float, float, float, float]
     slow: tuple[float, float, float, float]
 
-    def unit(self, kind: Kind, output: int) -> float:
-        """The spread a fault of `kind` on `output` is sized in."""
-        return (self.slow if kind in SLOW_KINDS else self.step)[output]
-
     def to_dict(self) -> dict[str, dict[str, float]]:
         """Per output name, for the model's manifest."""
         return {name: {o: round(float(s), 6) for o, s in zip(OUTPUTS, values, strict=True)}
@@ -83,6 +78,7 @@ class Injection:
     kind: Kind
     onset_s: float
     magnitude: float
+    unit: float = 1.0  # the spread it was sized in: below VISIBLE of it, a tick is not taught
     tau_s: float = 0.0  # LAGGED
     period_s: float = 0.0  # INTERMITTENT
 
@@ -104,9 +100,10 @@ def draw(rng: np.random.Generator, flight: Flight, calibration: Calibration, kin
         return Injection(output, kind, onset, float(rng.choice([-1.0, 1.0]) * _log_uniform(rng, *SIZE_RANGE[kind])))
     output = int(rng.integers(0, 4))
     low, high = SIZE_RANGE[kind]
-    size = _log_uniform(rng, low, high) * calibration.unit(kind, output)
+    unit = (calibration.step if rng.random() < 0.5 else calibration.slow)[output]
+    size = _log_uniform(rng, low, high) * unit
     sign = 1.0 if kind in (Kind.NOISE, Kind.STUCK) else float(rng.choice([-1.0, 1.0]))
-    return Injection(output, kind, onset, sign * size, tau_s=float(rng.uniform(1.0, 10.0)),
+    return Injection(output, kind, onset, sign * size, unit, tau_s=float(rng.uniform(1.0, 10.0)),
                      period_s=float(rng.uniform(2.0, 10.0)))
 
 
@@ -145,8 +142,7 @@ def inject(flight: Flight, fault: Injection, rng: np.random.Generator) -> Flight
     return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset)
 
 
-def labels(flight: Flight, faulty: Flight, fault: Injection, calibration: Calibration) -> tuple[np.ndarray,
-                                                                                                 np.ndarray]:
+def labels(flight: Flight, faulty: Flight, fault: Injection) -> tuple[np.ndarray, np.ndarray]:
     """Per tick the class index and a training weight (0 where the fault is not yet, or no longer, visible)."""
     y = np.zeros(flight.n, np.int64)
     w = np.ones(flight.n)
@@ -162,5 +158,5 @@ def labels(flight: Flight, faulty: Flight, fault: Injection, calibration: Calibr
         effect = np.where(np.mod(since, 0.5 * fault.period_s) < STEP_VISIBLE_S, effect, 0.0)
     elif fault.kind is Kind.NOISE:
         effect = np.full(flight.n, np.inf)
-    w[on & ((since < SETTLE_S) | (effect < VISIBLE * calibration.unit(fault.kind, fault.output)))] = 0.0
+    w[on & ((since < SETTLE_S) | (effect < VISIBLE * fault.unit))] = 0.0
     return y, w

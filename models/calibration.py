@@ -1,8 +1,9 @@
 """Is the vehicle still the one the model was calibrated on? The live residual spread against training.
 
 Per output, one kinematic residual (CALIBRATION_FEATURES) measures how well the vehicle's sensors agree with
-each other when healthy. A model records its median |value| over its healthy training ticks; live, the median
-over the last WINDOW_S of classified ticks is compared with it. Once any output's ratio reaches OUT_RATIO the
+each other when healthy. A model records the largest median |value| over any WINDOW_S of its healthy
+training flights (the flight regime that spread them most); live, the median over the last WINDOW_S of
+classified ticks is compared with it. Once any output's ratio reaches OUT_RATIO the
 vehicle is out of calibration: the model says so ("out of calibration: roll residual spread 3.2x training")
 and raises no sensor fault, since a vehicle noisier than its training would otherwise be called faulty on
 every channel it is noisier on; below BACK_RATIO on every output it is back. A median over half a minute is
@@ -33,11 +34,20 @@ MIN_S = 10.0
 OUT_RATIO, BACK_RATIO = 3.0, 2.0
 
 
-def healthy_medians(raw: np.ndarray) -> dict[str, float]:
-    """The median |value| of each calibration feature over healthy raw feature rows (N, N_FEATURES), by name
-    (as a model records them: medians of other features are no calibration)."""
-    cols = np.abs(raw[:, _INDEX])
-    return {f: float(np.nanmedian(cols[:, j])) for j, f in enumerate(CALIBRATION_FEATURES)}
+def healthy_medians(stretches: Sequence[np.ndarray], rate_hz: float) -> dict[str, float]:
+    """Per calibration feature (by name, as a model records them: medians of other features are no
+    calibration), the largest median |value| over any WINDOW_S of the healthy stretches' raw feature rows:
+    the spread of the hardest flying the vehicle was trained on, so that flying as hard again is no change."""
+    n = max(10, round(WINDOW_S * rate_hz))
+    worst = np.zeros(len(CALIBRATION_FEATURES))
+    for raw in stretches:
+        cols = np.abs(raw[:, _INDEX])
+        cols = cols[np.all(np.isfinite(cols), axis=1)]
+        for start in range(0, max(1, cols.shape[0] - n + 1), 10):
+            window = cols[start:start + n]
+            if window.shape[0]:
+                worst = np.maximum(worst, np.median(window, axis=0))
+    return {f: float(v) for f, v in zip(CALIBRATION_FEATURES, worst, strict=True)}
 
 
 class CalibrationWatch:

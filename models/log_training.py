@@ -132,7 +132,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
             for _ in range(n_copies):
                 fault = draw(rng, s, calibration, margin_s=margin)
                 faulty = inject(s, fault, rng)
-                rows.append(_rows(arrays, faulty, *labels(s, faulty, fault, calibration)))
+                rows.append(_rows(arrays, faulty, *labels(s, faulty, fault)))
                 part_of.append(i)
         say(f"{names[i]}: {sum(len(r[1]) for r, p in zip(rows, part_of, strict=True) if p == i)} rows "
             f"({'validation' if side[i] else 'training'})")
@@ -154,7 +154,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
                          {"train": int(split["train"].size), "validation": int(split["validation"].size)},
                          time.perf_counter() - start)
     bundle.info.update(kind="from logs", identify_residual_rms=ident.residual_rms,
-                       calibration_median=healthy_medians(np.concatenate(training_healthy)),
+                       calibration_median=healthy_medians(training_healthy, arrays.rate_hz),
                        evidence_gate=list(gates), **{
         k: v for k, v in out.to_dict().items() if k != "tick_accuracy"}, train_seconds=round(out.seconds, 1))
     return out

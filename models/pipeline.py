@@ -86,6 +86,8 @@ class Reason(str):
 
 #: The reason when every tick had too little thrust to be in the air (the model describes flight only).
 ON_GROUND = Reason("on the ground (too little thrust to fly)", "on the ground")
+#: How the reason starts when the vehicle's residuals spread wider than its training (models/calibration.py).
+OUT_OF_CALIBRATION = "out of calibration"
 #: The reason when nothing else is wrong but nothing was classified (also what a warm-up looks like).
 UNCLASSIFIED = Reason("not enough clean history to classify", "no clean history")
 
@@ -101,6 +103,7 @@ class Tally(NamedTuple):
     no_imu: int
     held: int
     on_ground: int
+    uncalibrated: int
 
     def minus(self, earlier: Tally) -> Tally:
         """What was counted between `earlier` and this tally."""
@@ -121,6 +124,7 @@ class VehicleState:
     no_altitude: int = 0  # ticks without an altitude
     no_imu: int = 0  # ticks without the IMU's specific force (not classified: the altitude residuals need it)
     on_ground: int = 0  # ticks under too little thrust to be in the air (models/thrust_gate.py): not modelled
+    uncalibrated: int = 0  # classified ticks on which the vehicle was out of calibration (no sensor fault raised)
     filled: int = 0  # missing ticks filled in by interpolation
     held: int = 0  # ticks dropped (then filled in) because an altitude, input or IMU message was lost
     gappy: float = 0.0  # running share of ticks that came after a gap
@@ -147,7 +151,7 @@ class VehicleState:
     def tally(self) -> Tally:
         """The tick counters now (for judging over a stretch of time: the difference of two tallies)."""
         return Tally(self.ticks, self.classified, self.slow, self.no_inputs, self.no_altitude, self.no_imu, self.held,
-                     self.on_ground)
+                     self.on_ground, self.uncalibrated)
 
     def applicability(self, rate_hz: float, inputs: str = "ACTUATOR_CONTROL_TARGET", altitude: str = "ALTITUDE",
                       since: Tally | None = None) -> Reason | None:
@@ -175,9 +179,9 @@ class VehicleState:
                           f"or are lost ({altitude}, {inputs}, {_IMU_MESSAGES})", "alt/inputs/IMU slow")
         if n.slow > 0.5 * n.ticks:
             return Reason(f"ticks (ATTITUDE) arrive slower than the model's {rate_hz:g} Hz", "ATTITUDE too slow")
-        if self.calibration is not None and self.calibration.out:
+        if self.calibration is not None and n.uncalibrated > 0.5 * n.classified:
             text, short = self.calibration.describe()
-            return Reason(f"out of calibration: {text}; no sensor fault is raised until it is back",
+            return Reason(f"{OUT_OF_CALIBRATION}: {text}; no sensor fault is raised until it is back",
                           f"out of cal: {short}")
         if n.on_ground == n.ticks:
             return ON_GROUND
@@ -417,6 +421,7 @@ class Pipeline:
         elif state.calibration is not None and state.calibration.update(raw):  # not the vehicle trained on
             residual, proba = raw[:4], None
             state.classified += 1
+            state.uncalibrated += 1
             events = state.decider.update(tick.t, None)
         else:
             residual = raw[:4]

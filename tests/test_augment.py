@@ -52,13 +52,13 @@ def test_shapes_of_the_kinds() -> None:
 
 def test_labels_teach_the_sensor_once_visible() -> None:
     flight, rng = _flight(), np.random.default_rng(3)
-    fault = Injection(3, Kind.DRIFT, 30.0, 0.01)  # yaw: visible once 1.5 x 0.02 rad = after 3 s
-    y, w = labels(flight, inject(flight, fault, rng), fault, CAL)
+    fault = Injection(3, Kind.DRIFT, 30.0, 0.01, unit=0.02)  # yaw: visible once 1.5 x 0.02 rad = after 3 s
+    y, w = labels(flight, inject(flight, fault, rng), fault)
     assert set(y[flight.t < 30.0]) == {0} and set(y[flight.t >= 30.0]) == {CLASSES.index("yaw")}
     assert np.all(w[(flight.t >= 30.0) & (flight.t < 32.9)] == 0.0)
     assert np.all(w[flight.t > 33.1] == 1.0) and np.all(w[flight.t < 30.0] == 1.0)
     disturbance = Injection(1, Kind.INPUT, 30.0, 0.2)
-    y, w = labels(flight, inject(flight, disturbance, rng), disturbance, CAL)
+    y, w = labels(flight, inject(flight, disturbance, rng), disturbance)
     assert set(y) == {0} and np.all(w == 1.0)
 
 
@@ -72,8 +72,7 @@ def test_draws_are_sized_by_the_calibration_and_deterministic() -> None:
         f = draw(rng, flight, CAL, margin_s=12.0)
         assert 12.0 <= f.onset_s <= 115.0
         if f.kind is Kind.ABRUPT:
-            assert 2.0 * CAL.step[f.output] <= abs(f.magnitude) <= 60.0 * CAL.step[f.output]
-        if f.kind is Kind.LAGGED:
-            assert 2.0 * CAL.slow[f.output] <= abs(f.magnitude) <= 60.0 * CAL.slow[f.output]
+            assert f.unit in (CAL.step[f.output], CAL.slow[f.output])
+            assert 2.0 * f.unit <= abs(f.magnitude) <= 30.0 * f.unit
     assert {draw(rng, flight, CAL).kind for _ in range(300)} == set(Kind)
     assert len(SENSOR_KINDS) == 7

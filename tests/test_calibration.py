@@ -51,9 +51,11 @@ def test_the_watch_trips_on_a_wider_spread_and_comes_back() -> None:
 
 def test_medians_come_from_healthy_rows_or_the_classifier_scaling() -> None:
     rng = np.random.default_rng(2)
-    medians = healthy_medians(_rows(rng, 20000, (1, 1, 1, 1)))
+    calm, hard = _rows(rng, 20000, (1, 1, 1, 1)), _rows(rng, 600, (1, 2, 1, 1))  # a minute of harder rolling
+    medians = healthy_medians([calm, hard], RATE)
     assert list(medians) == list(CALIBRATION_FEATURES)
-    assert np.allclose(list(medians.values()), MEDIANS, rtol=0.05)
+    ratio = np.array(list(medians.values())) / [MEDIANS[0], 2 * MEDIANS[1], *MEDIANS[2:]]
+    assert np.all((ratio > 1.0) & (ratio < 1.4))  # the largest of ~2000 windows' medians: ~1.2x the median
     default = Bundle.load(None)
     assert calibration_medians(default) is None  # the committed default records none: not watched
     default.info["calibration_median"] = dict(zip(CALIBRATION_FEATURES, MEDIANS, strict=True))
