@@ -42,9 +42,8 @@ class Kind(StrEnum):
 
 
 SENSOR_KINDS = tuple(k for k in Kind if k is not Kind.INPUT)
-#: Magnitudes as multiples of the channel's healthy spread, per kind: (low, high), drawn log-uniform; the
-#: spread is, at random for each fault, the step or the slow one of `Calibration` (which a vehicle's faults
-#: are better measured in differs by vehicle: both are taught). DRIFT is per second, NOISE the added std.
+#: Magnitudes as multiples of the channel's healthy spread, per kind: (low, high), drawn log-uniform.
+#: DRIFT is per second, NOISE the added std.
 SIZE_RANGE = {Kind.ABRUPT: (2.0, 30.0), Kind.LAGGED: (2.0, 30.0), Kind.DRIFT: (0.2, 3.0), Kind.STUCK: (1.0, 1.0),
               Kind.NOISE: (1.0, 10.0), Kind.SCALE: (2.0, 30.0), Kind.INTERMITTENT: (2.0, 30.0),
               Kind.INPUT: (0.5, 100.0)}
@@ -57,17 +56,14 @@ STEP_VISIBLE_S = 6.0
 
 @dataclass(frozen=True)
 class Calibration:
-    """A vehicle's healthy spread per output (z m, roll/pitch/yaw rad), what fault sizes are measured in: `step`,
-    of the shortest residual windows (what a step must stand out from), and `slow`, of the windows of 2-3 s
-    (what a drift or an estimator's slow convergence must stand out from)."""
+    """A vehicle's healthy spread per output (z m, roll/pitch/yaw rad), of its 2-3 s kinematic residuals: what
+    fault sizes are measured in."""
 
-    step: tuple[float, float, float, float]
-    slow: tuple[float, float, float, float]
+    spread: tuple[float, float, float, float]
 
-    def to_dict(self) -> dict[str, dict[str, float]]:
+    def to_dict(self) -> dict[str, float]:
         """Per output name, for the model's manifest."""
-        return {name: {o: round(float(s), 6) for o, s in zip(OUTPUTS, values, strict=True)}
-                for name, values in (("step", self.step), ("slow", self.slow))}
+        return {o: round(float(s), 6) for o, s in zip(OUTPUTS, self.spread, strict=True)}
 
 
 @dataclass(frozen=True)
@@ -100,7 +96,7 @@ def draw(rng: np.random.Generator, flight: Flight, calibration: Calibration, kin
         return Injection(output, kind, onset, float(rng.choice([-1.0, 1.0]) * _log_uniform(rng, *SIZE_RANGE[kind])))
     output = int(rng.integers(0, 4))
     low, high = SIZE_RANGE[kind]
-    unit = (calibration.step if rng.random() < 0.5 else calibration.slow)[output]
+    unit = calibration.spread[output]
     size = _log_uniform(rng, low, high) * unit
     sign = 1.0 if kind in (Kind.NOISE, Kind.STUCK) else float(rng.choice([-1.0, 1.0]))
     return Injection(output, kind, onset, sign * size, unit, tau_s=float(rng.uniform(1.0, 10.0)),

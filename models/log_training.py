@@ -5,9 +5,9 @@
 2. Calibrate to the vehicle: its healthy spread per output (`Calibration`, from the estimation logs'
    kinematic residuals) sizes the injected faults, and the classifier's inputs are scaled by each
    feature's healthy spread on those logs, so a noisier channel is not a faulty one. The model records
-   the healthy medians the live spread is watched against, and per output the evidence gate (the 99.9th
-   percentile of its largest scaled residual on the validation logs' healthy ticks): a class counts as
-   evidence only where its output stands out of that (models.calibration).
+   the healthy spread the live one is watched against, and per feature the evidence gate (the 99.9th
+   percentile of its scaled value on the validation logs' healthy ticks): a class counts as evidence only
+   where one of its output's residuals stands out of that (models.calibration).
 3. Augment: every modelled stretch of every log is featurised as it is (healthy) and in copies with one
    injected fault each (models.augment), the same kernels the live pipeline runs.
 4. Train the MLP (models.training.fit_classifier) with the same split by whole logs as the
@@ -23,7 +23,6 @@ from typing import Any
 
 import numpy as np
 
-from quadfdi.core.names import OUTPUTS
 from quadfdi.core.profile import VehicleProfile
 
 from .augment import Calibration, draw, inject, labels
@@ -37,10 +36,8 @@ from .training import TICK_STRIDE, TrainReport, fit_classifier
 
 Progress = Callable[[str], None]
 #: A vehicle's spread per output, which sizes the injected faults: the 99th percentile of |value| over its
-#: healthy ticks of the shortest residual windows (steps) and of the calibration features (models.calibration:
-#: 2-3 s windows; slow faults).
+#: healthy ticks of the calibration features (models.calibration: the 2-3 s kinematic windows).
 CALIBRATION_PERCENTILE = 99.0
-STEP_FEATURES = ("accel0.2_z", "gyro0.5_roll", "gyro0.5_pitch", "gyro0.5_yaw")
 #: Augmented copies per minute of modelled flight (each with one fault at a random onset).
 COPIES_PER_MINUTE = 20
 #: L-BFGS iterations without a better validation loss before training stops (the best weights are kept): the
@@ -72,18 +69,14 @@ class LogTrainReport:
 def calibrate(features: list[np.ndarray]) -> Calibration:
     """The vehicle's healthy spread per output from the featurised healthy stretches."""
     stack = np.concatenate(features) if features else np.zeros((0, len(FEATURES)))
-
-    def spread(names: tuple[str, ...]) -> tuple[float, ...]:
-        out = []
-        for name in names:
-            x = np.abs(stack[:, FEATURES.index(name)])
-            x = x[np.isfinite(x)]
-            if x.size < 100:
-                raise DataError("too little clean flight under thrust to calibrate to the vehicle (need 10 s)")
-            out.append(float(np.percentile(x, CALIBRATION_PERCENTILE)))
-        return tuple(out)
-
-    return Calibration(spread(STEP_FEATURES), spread(CALIBRATION_FEATURES))
+    spread = []
+    for name in CALIBRATION_FEATURES:
+        x = np.abs(stack[:, FEATURES.index(name)])
+        x = x[np.isfinite(x)]
+        if x.size < 100:
+            raise DataError("too little clean flight under thrust to calibrate to the vehicle (need 10 s)")
+        spread.append(float(np.percentile(x, CALIBRATION_PERCENTILE)))
+    return Calibration(tuple(spread))
 
 
 def _rows(arrays: ModelArrays, flight: Flight, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray,
@@ -118,9 +111,8 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     healthy = [[flight_features(arrays, s) for s in p] for p in parts]
     training_healthy = [x for h, v in zip(healthy, side, strict=True) if not v for x in h]
     calibration = calibrate(training_healthy)
-    say("healthy spread (99th percentile of the kinematic residuals; steps, slow changes): "
-        + ", ".join(f"{o} {a:.3g}, {b:.3g}" for o, a, b in zip(OUTPUTS, calibration.step, calibration.slow,
-                                                             strict=True)))
+    say("healthy spread (99th percentile of the 2-3 s kinematic residuals): "
+        + ", ".join(f"{k} {v:.3g}" for k, v in calibration.to_dict().items()))
     rng = np.random.default_rng(seed)
     rows, part_of = [], []
     for i, (stretches, feats) in enumerate(zip(parts, healthy, strict=True)):
@@ -146,7 +138,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     bundle.profile = profile
     held_healthy = np.concatenate([x for h, v in zip(healthy, side, strict=True) if v for x in h])
     held_healthy = held_healthy[np.all(np.isfinite(held_healthy[:, bundle.index]), axis=1)]
-    gates = evidence_gates(bundle.scale(held_healthy), bundle.features)  # on flights the classifier never saw
+    gates = evidence_gates(bundle.scale(held_healthy))  # on flights the classifier never saw
     minutes = {name: round(sum(s.t[-1] - s.t[0] for s in p) / 60.0, 2) for name, p in zip(names, parts, strict=True)}
     out = LogTrainReport(report, calibration, minutes,
                          {"estimation": [n for n, v in zip(names, side, strict=True) if not v],

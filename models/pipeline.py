@@ -197,15 +197,6 @@ def calibration_medians(bundle: Bundle) -> tuple[float, ...] | None:
     return _positive([recorded.get(f) for f in CALIBRATION_FEATURES])
 
 
-def _recorded(bundle: Bundle, key: str) -> tuple[float, ...] | None:
-    """One positive number per output that a model with a classifier recorded under `key` in its manifest;
-    None where it has none (the committed default: not calibrated that way)."""
-    recorded = bundle.info.get(key)
-    if bundle.mlp is None or not isinstance(recorded, list) or len(recorded) != len(CALIBRATION_FEATURES):
-        return None
-    return _positive(recorded)
-
-
 def _positive(values: list) -> tuple[float, ...] | None:
     """The values as floats when every one is a positive number, else None."""
     if not all(isinstance(v, int | float) and not isinstance(v, bool) and v > 0 for v in values):
@@ -293,7 +284,9 @@ class Pipeline:
         #: The autopilots the model was made for (its profile's; a model without one: this project's simulator).
         self.autopilots = AUTOPILOTS[(bundle.profile or VehicleProfile()).autopilot]
         self._medians = calibration_medians(bundle)
-        self._gates = _recorded(bundle, "evidence_gate")
+        gates = bundle.info.get("evidence_gate")
+        gates = _positive(gates) if isinstance(gates, list) and len(gates) == len(bundle.features) else None
+        self._gates = None if gates is None or bundle.mlp is None else np.array(gates)
         self._columns = channel_columns(bundle.features)
         profile = self.aligner.profile
         self._gate = (full_thrust(profile), profile.airborne_thrust) if profile.airborne_thrust > 0 else None

@@ -10,7 +10,7 @@ from quadfdi.core.names import CLASSES
 from quadfdi.models.augment import SENSOR_KINDS, Calibration, Injection, Kind, draw, inject, labels
 from quadfdi.models.flight import Flight
 
-CAL = Calibration((0.05, 0.002, 0.002, 0.01), (0.1, 0.005, 0.004, 0.02))
+CAL = Calibration((0.1, 0.005, 0.004, 0.02))
 
 
 def _flight(seconds: float = 60.0, rate: float = 10.0) -> Flight:
@@ -72,7 +72,7 @@ def test_draws_are_sized_by_the_calibration_and_deterministic() -> None:
         f = draw(rng, flight, CAL, margin_s=12.0)
         assert 12.0 <= f.onset_s <= 115.0
         if f.kind is Kind.ABRUPT:
-            assert f.unit in (CAL.step[f.output], CAL.slow[f.output])
+            assert f.unit == CAL.spread[f.output]
             assert 2.0 * f.unit <= abs(f.magnitude) <= 30.0 * f.unit
     assert {draw(rng, flight, CAL).kind for _ in range(300)} == set(Kind)
     assert len(SENSOR_KINDS) == 7
