@@ -5,9 +5,9 @@
 2. Calibrate to the vehicle: its healthy spread per output (`Calibration`, from the estimation logs'
    kinematic residuals) sizes the injected faults, and the classifier's inputs are scaled by each
    feature's healthy spread on those logs, so a noisier channel is not a faulty one. The model records
-   the healthy spread the live one is watched against, and per feature the evidence gate (the 99.9th
-   percentile of its scaled value on the validation logs' healthy ticks): a class counts as evidence only
-   where one of its output's residuals stands out of that (models.calibration).
+   the healthy spread the live one is watched against, and per output the evidence gate (the 99.9th
+   percentile of its largest scaled residual on the validation logs' healthy ticks): a class counts as
+   evidence only where its output stands out of that (models.calibration).
 3. Augment: every modelled stretch of every log is featurised as it is (healthy) and in copies with one
    injected fault each (models.augment), the same kernels the live pipeline runs.
 4. Train the MLP (models.training.fit_classifier) with the same split by whole logs as the
@@ -138,7 +138,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     bundle.profile = profile
     held_healthy = np.concatenate([x for h, v in zip(healthy, side, strict=True) if v for x in h])
     held_healthy = held_healthy[np.all(np.isfinite(held_healthy[:, bundle.index]), axis=1)]
-    gates = evidence_gates(bundle.scale(held_healthy))  # on flights the classifier never saw
+    gates = evidence_gates(bundle.scale(held_healthy), bundle.features)  # on flights the classifier never saw
     minutes = {name: round(sum(s.t[-1] - s.t[0] for s in p) / 60.0, 2) for name, p in zip(names, parts, strict=True)}
     out = LogTrainReport(report, calibration, minutes,
                          {"estimation": [n for n, v in zip(names, side, strict=True) if not v],

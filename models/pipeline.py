@@ -285,8 +285,8 @@ class Pipeline:
         self.autopilots = AUTOPILOTS[(bundle.profile or VehicleProfile()).autopilot]
         self._medians = calibration_medians(bundle)
         gates = bundle.info.get("evidence_gate")
-        gates = _positive(gates) if isinstance(gates, list) and len(gates) == len(bundle.features) else None
-        self._gates = None if gates is None or bundle.mlp is None else np.array(gates)
+        gates = _positive(gates) if isinstance(gates, list) and len(gates) == len(CALIBRATION_FEATURES) else None
+        self._gates = None if bundle.mlp is None else gates
         self._columns = channel_columns(bundle.features)
         profile = self.aligner.profile
         self._gate = (full_thrust(profile), profile.airborne_thrust) if profile.airborne_thrust > 0 else None

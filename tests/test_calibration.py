@@ -101,23 +101,23 @@ def test_channel_columns_are_each_outputs_residuals() -> None:
 
 
 def test_a_class_whose_residuals_stay_in_the_noise_is_no_evidence() -> None:
-    features = ("hw0.3_z", "gyro0.5_roll", "gyro3_roll", "gyro0.5_pitch", "gyro0.5_yaw")
+    features = ("hw0.3_z", "gyro0.5_roll", "gyro0.5_pitch", "gyro0.5_yaw")
     cols = channel_columns(features)
     rng = np.random.default_rng(3)
-    healthy = rng.standard_normal((100_000, 5)) * [1, 1, 3, 1, 1]
-    gates = np.array(evidence_gates(healthy))
-    assert np.allclose(gates, [3.29, 3.29, 9.87, 3.29, 3.29], rtol=0.05)  # 99.9th percentile of |N(0, s)|
+    healthy = rng.standard_normal((100_000, 4))
+    gates = evidence_gates(healthy, features)
+    assert np.allclose(gates, 3.29, atol=0.1)  # the 99.9th percentile of |N(0, 1)|
     proba = np.array([0.05, 0.05, 0.8, 0.05, 0.05])
-    quiet = gate(proba, np.array([0.5, 1.0, 5.0, 2.0, 0.1]), cols, gates)  # 5 is within gyro3_roll's spread
+    quiet = gate(proba, np.array([0.5, 1.0, 2.0, 0.1]), cols, gates)
     assert quiet[0] == pytest.approx(1.0) and not quiet[1:].any()  # nothing stands out: all healthy
-    loud = gate(proba, np.array([4.0, 0.5, 11.0, 2.0, 0.1]), cols, gates)  # z and (by gyro3) roll stand out
+    loud = gate(proba, np.array([4.0, 5.0, 2.0, 0.1]), cols, gates)  # z and roll stand out
     assert loud[1] == 0.05 and loud[2] == 0.8 and loud[3] == loud[4] == 0.0 and loud[0] == pytest.approx(0.15)
 
 
 def test_the_pipeline_gates_only_a_model_that_recorded_gates() -> None:
     bundle = Bundle.load(None)
     assert Pipeline(bundle)._gates is None
-    bundle.info["evidence_gate"] = [4.0, 7.0, 8.0, 17.0]  # not one per feature: not taken
+    bundle.info["evidence_gate"] = [4.0, 7.0, 8.0, 17.0]
+    assert Pipeline(bundle)._gates == (4.0, 7.0, 8.0, 17.0)
+    bundle.info["evidence_gate"] = [4.0, 7.0]  # not one per output: not taken
     assert Pipeline(bundle)._gates is None
-    bundle.info["evidence_gate"] = [5.0] * len(bundle.features)
-    assert np.array_equal(Pipeline(bundle)._gates, [5.0] * len(bundle.features))
