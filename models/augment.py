@@ -41,7 +41,6 @@ class Kind(StrEnum):
     INPUT = "input"  # a control-input step (not a sensor fault: labelled healthy)
 
 
-SENSOR_KINDS = tuple(k for k in Kind if k is not Kind.INPUT)
 #: Magnitudes as multiples of the channel's healthy spread, per kind: (low, high), drawn log-uniform.
 #: DRIFT is per second, NOISE the added std.
 SIZE_RANGE = {Kind.ABRUPT: (2.0, 30.0), Kind.LAGGED: (2.0, 30.0), Kind.DRIFT: (0.2, 3.0), Kind.STUCK: (1.0, 1.0),

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from quadfdi.core.names import CLASSES
-from quadfdi.models.augment import SENSOR_KINDS, Calibration, Injection, Kind, draw, inject, labels
+from quadfdi.models.augment import Calibration, Injection, Kind, draw, inject, labels
 from quadfdi.models.flight import Flight
 
 CAL = Calibration((0.1, 0.005, 0.004, 0.02))
@@ -75,4 +75,3 @@ def test_draws_are_sized_by_the_calibration_and_deterministic() -> None:
             assert f.unit == CAL.spread[f.output]
             assert 2.0 * f.unit <= abs(f.magnitude) <= 30.0 * f.unit
     assert {draw(rng, flight, CAL).kind for _ in range(300)} == set(Kind)
-    assert len(SENSOR_KINDS) == 7
