@@ -392,6 +392,11 @@ def _writing_into(folder: Path) -> Iterator[None]:
               help="Training flights with a sensor fault (90 s each; every kind, sensor and sign).")
 @click.option("--free-flights", type=click.IntRange(min=2), default=240, show_default=True,
               help="Fault-free training flights (90 s each).")
+@click.option("--randomise", type=click.FloatRange(0.0, 1.0), metavar="FRACTION",
+              help="The fraction of training flights whose conditions are drawn at random (noise per channel, IMU "
+                   "noise, wind, airframe, gyro and accelerometer model, delays); the rest fly the example's noise "
+                   "and wind, scaled. 0: the training flights of the models before issue 12. Default: the fraction "
+                   "the committed default model was trained with.")
 @click.option("--baseline", is_flag=True,
               help="The paper's classifier: 4 inputs (the HW residuals at the shortest horizon), 10 tanh units.")
 @click.option("--paper", is_flag=True,
@@ -402,8 +407,8 @@ def _writing_into(folder: Path) -> Iterator[None]:
                    "instead of identifying one on calm simulated flights.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def train(logs: tuple[Path, ...], out_dir: Path, from_logs: bool, profile_path: Path | None, seed: int,
-          fault_flights: int, free_flights: int, baseline: bool, paper: bool, hw_path: Path | None,
-          as_json: bool) -> None:
+          fault_flights: int, free_flights: int, randomise: float | None, baseline: bool, paper: bool,
+          hw_path: Path | None, as_json: bool) -> None:
     """Identify the HW model, fly seeded training flights, train the MLP classifier (L-BFGS; the
     paper's scaled conjugate gradient is not in torch) with a 70/15/15 split by flight, and write
     the model directory. With --from-logs, the same from a vehicle's own healthy logs (split by whole
@@ -457,7 +462,7 @@ def train(logs: tuple[Path, ...], out_dir: Path, from_logs: bool, profile_path: 
                    + ", ".join(f"{k} {100 * v:.1f} %" for k, v in report["accuracy"].items()))
         return
     result = run_training(seed=seed, n_fault=fault_flights, n_free=free_flights, baseline=baseline, progress=say,
-                          hw=hw)
+                          hw=hw, randomise=randomise)
     with _writing_into(out_dir):
         result.bundle.save(out_dir)
     say(f"wrote {out_dir} in {result.seconds:.0f} s")
@@ -496,8 +501,8 @@ def _train_from_logs(data: tuple[Path, ...], out_dir: Path, profile_path: Path |
 
 @main.command()
 @click.option("--suite", metavar="NAME_OR_DIR",
-              help="Built-in seeded suite (heldout, heldout-fresh, heldout-imu, heldout-kinds, long, quick) "
-                   "or a folder of scenario files.")
+              help="Built-in seeded suite (heldout, heldout-fresh, heldout-imu, heldout-shift, heldout-kinds, long, "
+                   "quick) or a folder of scenario files.")
 @click.option("--logs", "logs_dir", type=click.Path(exists=True, file_okay=False, path_type=Path),
               help="A folder of recorded flights instead: every *.tlog under it (recursively) with its truth file "
                    "NAME.truth.json beside it (schema quadfdi-sitl-truth/1).")

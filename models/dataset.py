@@ -4,9 +4,14 @@ Training and evaluation never share a reference family or a seed:
 
     training : `paper`, `random` and `hover` references, seeds from TRAIN_SEED
     held-out : `sines` and `steps` references with randomised shapes, seeds from HELDOUT_SEED
+    shifted  : the held-out families under randomised conditions, seeds from SHIFT_SEED
 
 Every flight draws its own noise and wind (the simulator issue's example levels, scaled), fault
 sensor, kind, sign, size and onset from its seed, so a suite is reproducible from its name alone.
+A randomised flight (`randomised`; the training suite's `randomise` fraction, `heldout-shift`'s every
+flight) has its conditions redrawn by `sim.domain.randomised_scenario` (noise per channel, IMU
+noise, wind, airframe, gyro and accelerometer model, delays) from a stream of its own seed, so a
+detector learns, or is scored on, vehicles other than the one example.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from enum import StrEnum
 import numpy as np
 
 from quadfdi.core.names import CLASSES, SENSORS
+from quadfdi.sim.domain import randomised_scenario
 from quadfdi.sim.faults import FaultKind
 from quadfdi.sim.scenario import QUICK_REFERENCES, Scenario
 
@@ -25,6 +31,8 @@ from .flight import Flight
 TRAIN_SEED = 1_000_000
 HELDOUT_SEED = 2_000_000
 LONG_SEED = 3_000_000
+#: Seeds of `heldout-shift`, fixed before any result on it was seen and never used for a choice.
+SHIFT_SEED = 4_000_000
 #: The long suite: flights of this length (s) at each of these telemetry rates (Hz).
 LONG_DURATION_S, LONG_RATES = 1800.0, (10, 20, 50)
 #: The simulator issue's example: noise (m, rad) and wind (N, N m, s).
@@ -120,8 +128,18 @@ def make_flight(seed: int, family: Family, duration: float, sensor: str | None, 
     return FlightSpec(Scenario.from_dict(data, source=f"generated flight {seed}"), sensor, kind, size, onset)
 
 
-def training_suite(n_fault: int, n_free: int, duration: float = 90.0, seed: int = TRAIN_SEED) -> list[FlightSpec]:
-    """Training flights: every sensor fault kind, both signs, sizes 0.05-0.2, varied noise and wind."""
+def randomised(spec: FlightSpec) -> FlightSpec:
+    """The flight with its conditions redrawn by `randomised_scenario` around the example's, from a
+    stream of the flight's own seed (apart from the one its reference and fault were drawn from)."""
+    rng = np.random.default_rng([spec.scenario.seed, 1])
+    return FlightSpec(randomised_scenario(rng, spec.scenario), spec.sensor, spec.kind, spec.size, spec.onset_s)
+
+
+def training_suite(n_fault: int, n_free: int, duration: float = 90.0, seed: int = TRAIN_SEED,
+                   randomise: float = 0.0) -> list[FlightSpec]:
+    """Training flights: every sensor fault kind, both signs, sizes 0.05-0.2, varied noise and wind;
+    a fraction `randomise` of them (each flight by a draw of its own seed) has its conditions drawn by
+    `randomised` instead (the same seeds, references and fault sensors, kinds, sizes and onsets)."""
     rng = np.random.default_rng(seed)
     kinds = list(KIND_SCALE)
     specs = []
@@ -132,18 +150,24 @@ def training_suite(n_fault: int, n_free: int, duration: float = 90.0, seed: int 
         kind = kinds[(i // 4) % len(kinds)] if faulty else None
         # sizes 0.05-0.2, denser at the small end where the classes are hardest to tell apart
         size = float((0.05 + 0.15 * rng.random() ** 2) * rng.choice([-1, 1]))
-        specs.append(make_flight(seed + 1 + i, family, duration, sensor, kind, size,
-                                 noise_scale=float(rng.uniform(0.5, 1.5)), wind_scale=float(rng.uniform(0.0, 1.5)),
-                                 imu_noise=bool(rng.random() < 0.5)))
+        # drawn either way, so that both suites share their references, fault sensors, kinds, sizes and onsets
+        noise_scale, wind_scale = float(rng.uniform(0.5, 1.5)), float(rng.uniform(0.0, 1.5))
+        imu_noise = bool(rng.random() < 0.5)
+        if randomise and np.random.default_rng([seed + 1 + i, 2]).random() < randomise:
+            specs.append(randomised(make_flight(seed + 1 + i, family, duration, sensor, kind, size)))
+        else:
+            specs.append(make_flight(seed + 1 + i, family, duration, sensor, kind, size, noise_scale=noise_scale,
+                                     wind_scale=wind_scale, imu_noise=imu_noise))
     return specs
 
 
 def heldout_suite(kinds: tuple[FaultKind, ...] = (FaultKind.ABRUPT,), per_cell: int = 7, free_hours: float = 10.0,
                   duration: float = 60.0, free_duration: float = 600.0, seed: int = HELDOUT_SEED,
-                  imu_noise: bool = False) -> list[FlightSpec]:
+                  imu_noise: bool = False, randomise: bool = False) -> list[FlightSpec]:
     """Held-out flights: for each kind, sensor, size and sign `per_cell` fault flights (7 gives
     4 x 4 x 2 x 7 = 224 per kind), then `free_hours` of fault-free flight; the example's noise and
-    wind, and with `imu_noise` a random gyro and accelerometer noise as in training."""
+    wind, with `imu_noise` a random gyro and accelerometer noise as in the old training suite, and
+    with `randomise` each flight's conditions drawn by `randomised`."""
     specs = []
     n = 0
     for kind in kinds:
@@ -158,7 +182,7 @@ def heldout_suite(kinds: tuple[FaultKind, ...] = (FaultKind.ABRUPT,), per_cell: 
     for i in range(round(free_hours * 3600 / free_duration)):
         specs.append(make_flight(seed + 100_000 + i, HELDOUT_FAMILIES[i % 2], free_duration, None, None, 0.0,
                                  imu_noise=imu_noise))
-    return specs
+    return [randomised(s) for s in specs] if randomise else specs
 
 
 def long_suite(seed: int = LONG_SEED, duration: float = LONG_DURATION_S,

@@ -30,7 +30,7 @@ from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import load_scenario
 from quadfdi.sim.telemetry import flight_packets
 
-from .dataset import HELDOUT_SEED, FlightSpec, heldout_suite, long_suite
+from .dataset import HELDOUT_SEED, SHIFT_SEED, FlightSpec, heldout_suite, long_suite
 from .decision import EventKind
 from .detector import Detector, resolve
 from .errors import DataError
@@ -39,13 +39,16 @@ from .pool import flight_pool
 
 #: Built-in suites: name -> the function that draws its flights. `heldout-fresh` is `heldout` drawn
 #: again from seeds nobody looked at during development; `heldout-imu` adds gyro and accelerometer
-#: noise (the example has none); `long` holds 30-minute flights at 10, 20 and 50 Hz whose offset
-#: faults stay to the end.
+#: noise (the example has none); `heldout-shift` draws every flight's noise per channel, IMU noise,
+#: wind, airframe, gyro and accelerometer model and delays independently (sim.domain), on seeds of
+#: its own that no choice was made on; `long` holds 30-minute flights at 10, 20 and 50 Hz whose
+#: offset faults stay to the end.
 SUITES: dict[str, Callable[[], list[FlightSpec]]] = {
     "heldout": functools.partial(heldout_suite, (FaultKind.ABRUPT,), 7, 10.0, seed=HELDOUT_SEED),
     "heldout-fresh": functools.partial(heldout_suite, (FaultKind.ABRUPT,), 7, 10.0, seed=HELDOUT_SEED + 500_000),
     "heldout-imu": functools.partial(heldout_suite, (FaultKind.ABRUPT,), 7, 10.0, seed=HELDOUT_SEED + 700_000,
                                      imu_noise=True),
+    "heldout-shift": functools.partial(heldout_suite, (FaultKind.ABRUPT,), 7, 10.0, seed=SHIFT_SEED, randomise=True),
     "heldout-kinds": functools.partial(heldout_suite, (FaultKind.DRIFT, FaultKind.STUCK, FaultKind.NOISE,
                                                        FaultKind.SCALE), 2, 0.0, seed=HELDOUT_SEED),
     "long": long_suite,

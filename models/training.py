@@ -3,8 +3,10 @@
 1. Identify the Hammerstein-Wiener model on calm fault-free flights (the paper's 600 s flight and
    two `random` ones), by simulation error.
 2. Fly the training suite (models.dataset: every sensor fault kind, sizes 0.05-0.2 of both signs,
-   random onsets, varied noise and wind) and compute every tick's features with the same kernels
-   the live pipeline runs.
+   random onsets, the example's noise and wind scaled; for a fraction `randomise` of the flights
+   the noise per channel, IMU noise, wind, airframe, gyro and accelerometer model and delays are
+   drawn at random by sim.domain instead; 0: as the models before issue 12 were trained) and
+   compute every tick's features with the same kernels the live pipeline runs.
 3. Split 70/15/15 by FLIGHT (never by row), scale features by their fault-free mean and std on the
    training split, and train the MLP with full-batch L-BFGS (the paper's scaled conjugate gradient
    is not in torch; L-BFGS is the closest full-batch quasi-Newton method), keeping the weights that
@@ -42,6 +44,10 @@ _SCAN = FEATURES.index("stepscan_z")
 #: |stepscan_z| below this is within its fault-free spread (about its 99th percentile).
 SCAN_QUIET_T = 4.0
 Progress = Callable[[str], None]
+#: The fraction of training flights whose conditions sim.domain draws (the rest: the example's, scaled) by
+#: default: 0, as the committed default model is trained; with the 37 features, randomised training
+#: (0.5 or 1) lost small faults on `heldout-fresh` (docs/RESULTS.md, section 3), so it is an option.
+RANDOMISE = 0.0
 #: The classifier trains on every 3rd tick: neighbouring ticks share most of their history windows,
 #: so this keeps the information at a third of the L-BFGS cost.
 TICK_STRIDE = 3
@@ -99,9 +105,13 @@ def featurise(model: ModelArrays, specs: list[FlightSpec], progress: Progress | 
 
 
 def train(*, seed: int = 7, n_fault: int = 960, n_free: int = 240, baseline: bool = False, hidden: int = 32,
-          progress: Progress | None = None, workers: int = 0, hw: HammersteinWiener | None = None) -> TrainReport:
+          progress: Progress | None = None, workers: int = 0, hw: HammersteinWiener | None = None,
+          randomise: float | None = None) -> TrainReport:
     """The whole training run; deterministic for a seed. With `hw` (from `quadfdi identify`) the
-    classifier is trained on that Hammerstein-Wiener model instead of one identified here."""
+    classifier is trained on that Hammerstein-Wiener model instead of one identified here;
+    `randomise`: the fraction of training flights flown under randomised conditions (models.dataset.training_suite;
+    None: RANDOMISE)."""
+    randomise = RANDOMISE if randomise is None else randomise
     say = progress or (lambda _msg: None)
     start = time.perf_counter()
     ident = identification_flights(seed)
@@ -113,13 +123,14 @@ def train(*, seed: int = 7, n_fault: int = 960, n_free: int = 240, baseline: boo
         say("using the given Hammerstein-Wiener model")
     fits = {name: round(float(v), 2) for name, v in
             zip(("z", "roll", "pitch", "yaw"), fit_percent(ident[0].y, hw.predict(ident[0])), strict=True)}
-    specs = training_suite(n_fault, n_free, seed=seed * 1000 + 1_000_000)
+    specs = training_suite(n_fault, n_free, seed=seed * 1000 + 1_000_000, randomise=randomise)
     rows = featurise(ModelArrays.of(hw), specs, say, workers)
     report = fit_classifier(hw, rows, seed=seed, baseline=baseline, hidden=hidden, progress=say)
     report.seconds = time.perf_counter() - start
     report.bundle.info.update(hw_model=hw_source, identification_fit_percent=fits,
                               train_seconds=round(report.seconds, 1),
-                              flights={"fault": n_fault, "fault_free": n_free, **report.flights})
+                              flights={"fault": n_fault, "fault_free": n_free, **report.flights},
+                              randomised_fraction=randomise)
     return report
 
 
