@@ -395,8 +395,8 @@ def _writing_into(folder: Path) -> Iterator[None]:
 @click.option("--randomise", type=click.FloatRange(0.0, 1.0), metavar="FRACTION",
               help="The fraction of training flights whose conditions are drawn at random (noise per channel, IMU "
                    "noise, wind, airframe, gyro and accelerometer model, delays); the rest fly the example's noise "
-                   "and wind, scaled. 0: the training flights of the models before issue 12. Default: the fraction "
-                   "the committed default model was trained with.")
+                   "and wind, scaled. 0 (the default): the training flights of the models before issue 12 and of "
+                   "the committed default model.")
 @click.option("--baseline", is_flag=True,
               help="The paper's classifier: 4 inputs (the HW residuals at the shortest horizon), 10 tanh units.")
 @click.option("--paper", is_flag=True,

@@ -100,6 +100,11 @@ def test_train_passes_its_randomised_fraction_on(monkeypatch: pytest.MonkeyPatch
     assert result.exit_code == 2 and f"randomise={randomise}" in result.stderr, result.output
 
 
+def test_the_help_names_the_default_fraction() -> None:
+    text = " ".join(CliRunner().invoke(main, ["train", "--help"]).output.split())
+    assert training.RANDOMISE == 0.0 and "0 (the default): the training flights of the models before issue 12" in text
+
+
 def test_a_randomised_fraction_outside_0_1_is_refused(tmp_path: Path) -> None:
     result = CliRunner().invoke(main, ["train", "--out", str(tmp_path / "m"), "--randomise", "1.5"])
     assert result.exit_code == 2 and "--randomise" in result.stderr and not (tmp_path / "m").exists()
