@@ -90,10 +90,9 @@ def draw(rng: np.random.Generator, flight: Flight, calibration: Calibration, kin
     kind = kind or Kind(rng.choice([k.value for k in Kind]))
     t0, t1 = float(flight.t[0]), float(flight.t[-1])
     onset = rng.uniform(t0 + margin_s, max(t0 + margin_s, t1 - 5.0))
-    if kind is Kind.INPUT:
-        output = int(rng.integers(0, 4))
-        return Injection(output, kind, onset, float(rng.choice([-1.0, 1.0]) * _log_uniform(rng, *SIZE_RANGE[kind])))
     output = int(rng.integers(0, 4))
+    if kind is Kind.INPUT:
+        return Injection(output, kind, onset, float(rng.choice([-1.0, 1.0]) * _log_uniform(rng, *SIZE_RANGE[kind])))
     low, high = SIZE_RANGE[kind]
     unit = calibration.spread[output]
     size = _log_uniform(rng, low, high) * unit

@@ -20,6 +20,7 @@ import numpy as np
 
 from quadfdi.core.names import OUTPUTS
 
+from .bundle import Bundle
 from .residuals import FEATURES
 
 #: The residual per output (z, roll, pitch, yaw) whose spread is watched: the accelerometer and gyro windows of
@@ -32,6 +33,30 @@ WINDOW_S = 30.0
 #: after a start are classified before it can say anything.
 MIN_S = 10.0
 OUT_RATIO, BACK_RATIO = 3.0, 2.0
+
+
+def recorded_medians(bundle: Bundle) -> tuple[float, ...] | None:
+    """The healthy spread of each calibration feature that the model recorded (`train --from-logs` does); None
+    (not watched) for a model without a classifier or without them, as the committed default."""
+    recorded = bundle.info.get("calibration_median")
+    if bundle.mlp is None or not isinstance(recorded, dict):
+        return None
+    return _positive([recorded.get(f) for f in CALIBRATION_FEATURES])
+
+
+def recorded_gates(bundle: Bundle) -> tuple[float, ...] | None:
+    """The evidence gate per output that the model recorded; None (not gated) without a classifier or them."""
+    recorded = bundle.info.get("evidence_gate")
+    if bundle.mlp is None or not isinstance(recorded, list) or len(recorded) != len(OUTPUTS):
+        return None
+    return _positive(recorded)
+
+
+def _positive(values: list) -> tuple[float, ...] | None:
+    """The values as floats when every one is a positive number, else None."""
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) and v > 0 for v in values):
+        return None
+    return tuple(float(v) for v in values)
 
 
 def healthy_medians(stretches: Sequence[np.ndarray], rate_hz: float) -> dict[str, float]:

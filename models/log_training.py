@@ -32,7 +32,7 @@ from .flight import Flight
 from .identify import RATE_HZ, decimate, identify_logs, modelled_stretches, split_half, validation_logs
 from .residuals import FEATURES, ModelArrays, flight_features, history_needed
 from .thrust_gate import full_thrust
-from .training import TICK_STRIDE, TrainReport, fit_classifier
+from .training import TrainReport, fit_classifier, training_rows
 
 Progress = Callable[[str], None]
 #: A vehicle's spread per output, which sizes the injected faults: the 99th percentile of |value| over its
@@ -79,13 +79,6 @@ def calibrate(features: list[np.ndarray]) -> Calibration:
     return Calibration(tuple(spread))
 
 
-def _rows(arrays: ModelArrays, flight: Flight, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray,
-                                                                                      np.ndarray]:
-    feats = flight_features(arrays, flight)
-    keep = np.flatnonzero(np.all(np.isfinite(feats), axis=1))[::TICK_STRIDE]
-    return feats[keep].astype(np.float32), y[keep], w[keep]
-
-
 def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfile, *, seed: int = 7,
                     hidden: int = 32, copies_per_minute: float = COPIES_PER_MINUTE, max_nfev: int = 60,
                     progress: Progress | None = None) -> LogTrainReport:
@@ -117,14 +110,13 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     rows, part_of = [], []
     for i, (stretches, feats) in enumerate(zip(parts, healthy, strict=True)):
         for s, x in zip(stretches, feats, strict=True):
-            keep = np.flatnonzero(np.all(np.isfinite(x), axis=1))[::TICK_STRIDE]
-            rows.append((x[keep].astype(np.float32), np.zeros(keep.size, np.int64), np.ones(keep.size)))
+            rows.append(training_rows(x, np.zeros(len(x), np.int64), np.ones(len(x))))
             part_of.append(i)
             n_copies = max(1, round(copies_per_minute * (s.t[-1] - s.t[0]) / 60.0))
             for _ in range(n_copies):
                 fault = draw(rng, s, calibration, margin_s=margin)
                 faulty = inject(s, fault, rng)
-                rows.append(_rows(arrays, faulty, *labels(s, faulty, fault)))
+                rows.append(training_rows(flight_features(arrays, faulty), *labels(s, faulty, fault)))
                 part_of.append(i)
         say(f"{names[i]}: {sum(len(r[1]) for r, p in zip(rows, part_of, strict=True) if p == i)} rows "
             f"({'validation' if side[i] else 'training'})")

@@ -28,7 +28,7 @@ from quadfdi.core.profile import Autopilot, VehicleProfile
 
 from .align import Aligner
 from .bundle import Bundle
-from .calibration import CALIBRATION_FEATURES, CalibrationWatch, channel_columns, gate
+from .calibration import CalibrationWatch, channel_columns, gate, recorded_gates, recorded_medians
 from .decision import Decider, DecisionRule, Event
 from .residuals import BASE_FEATURES, FEATURES, HW_HORIZONS, ModelArrays, ResidualGenerator
 from .thrust_gate import ThrustGate, full_thrust
@@ -188,22 +188,6 @@ class VehicleState:
         return UNCLASSIFIED if n.classified == 0 else None
 
 
-def calibration_medians(bundle: Bundle) -> tuple[float, ...] | None:
-    """The healthy median |value| of each calibration feature that the model recorded (`train --from-logs`
-    does); None (not watched) for a model without a classifier or without them, as the committed default."""
-    recorded = bundle.info.get("calibration_median")
-    if bundle.mlp is None or not isinstance(recorded, dict):
-        return None
-    return _positive([recorded.get(f) for f in CALIBRATION_FEATURES])
-
-
-def _positive(values: list) -> tuple[float, ...] | None:
-    """The values as floats when every one is a positive number, else None."""
-    if not all(isinstance(v, int | float) and not isinstance(v, bool) and v > 0 for v in values):
-        return None
-    return tuple(float(v) for v in values)
-
-
 #: A tick is taken at the model rate once this share of the model's period has passed since the last one taken.
 TAKE_FRACTION = 0.9
 
@@ -283,10 +267,7 @@ class Pipeline:
         self.vehicles: dict[int, VehicleState] = {}
         #: The autopilots the model was made for (its profile's; a model without one: this project's simulator).
         self.autopilots = AUTOPILOTS[(bundle.profile or VehicleProfile()).autopilot]
-        self._medians = calibration_medians(bundle)
-        gates = bundle.info.get("evidence_gate")
-        gates = _positive(gates) if isinstance(gates, list) and len(gates) == len(CALIBRATION_FEATURES) else None
-        self._gates = None if bundle.mlp is None else gates
+        self._medians, self._gates = recorded_medians(bundle), recorded_gates(bundle)
         self._columns = channel_columns(bundle.features)
         profile = self.aligner.profile
         self._gate = (full_thrust(profile), profile.airborne_thrust) if profile.airborne_thrust > 0 else None
@@ -407,23 +388,21 @@ class Pipeline:
         if raw is None:
             residual = proba = None
             events = state.decider.update(tick.t, None)
-        elif self.bundle.mlp is None:  # residuals only: an identified HW model without a classifier yet
-            residual, proba = raw[:4], None
-            state.classified += 1
-            events = state.decider.update(tick.t, None)
-        elif state.calibration is not None and state.calibration.update(raw):  # not the vehicle trained on
-            residual, proba = raw[:4], None
-            state.classified += 1
-            state.uncalibrated += 1
-            events = state.decider.update(tick.t, None)
         else:
             residual = raw[:4]
-            scaled = self.bundle.scale(raw)
-            proba = self.bundle.mlp.predict_proba_one(scaled)
-            if self._gates is not None:
-                proba = gate(proba, scaled, self._columns, self._gates)
             state.classified += 1
-            events = state.decider.update(tick.t, proba, raw[_STEP_INDEX])
+            # (a watch only comes with a classifier: models/calibration.py recorded_medians)
+            uncalibrated = state.calibration is not None and state.calibration.update(raw)  # not the vehicle trained on
+            state.uncalibrated += uncalibrated
+            if self.bundle.mlp is None or uncalibrated:  # residuals only: no classifier yet, or no class to trust
+                proba = None
+                events = state.decider.update(tick.t, None)
+            else:
+                scaled = self.bundle.scale(raw)
+                proba = self.bundle.mlp.predict_proba_one(scaled)
+                if self._gates is not None:
+                    proba = gate(proba, scaled, self._columns, self._gates)
+                events = state.decider.update(tick.t, proba, raw[_STEP_INDEX])
         state.events.extend(events)
         return TickResult(state, tick, residual, proba, events)
 

@@ -86,7 +86,14 @@ def _flight_rows(job: tuple[ModelArrays, FlightSpec]) -> tuple[np.ndarray, np.nd
     y, w = labels(spec, flight, log.y_true)
     if spec.sensor == "z":  # an altitude fault is not taught where no accelerometer residual sees it
         w[np.all(feats[:, _ACCEL] == 0.0, axis=1) & (np.abs(feats[:, _SCAN]) < SCAN_QUIET_T)] = 0.0
-    ok = np.all(np.isfinite(feats[:, _DEFAULT]), axis=1)
+    return training_rows(feats, y, w, _DEFAULT)
+
+
+def training_rows(feats: np.ndarray, y: np.ndarray, w: np.ndarray, columns: list[int] | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(features, labels, weights) of every TICK_STRIDE-th tick whose features (those of `columns`; all by
+    default) are all defined."""
+    ok = np.all(np.isfinite(feats if columns is None else feats[:, columns]), axis=1)
     keep = np.flatnonzero(ok)[::TICK_STRIDE]
     return feats[keep].astype(np.float32), y[keep], w[keep]
 

@@ -16,9 +16,10 @@ from quadfdi.models.calibration import (
     evidence_gates,
     gate,
     healthy_medians,
+    recorded_medians,
 )
 from quadfdi.models.flight import Flight
-from quadfdi.models.pipeline import Pipeline, calibration_medians
+from quadfdi.models.pipeline import Pipeline
 from quadfdi.models.residuals import FEATURES, N_FEATURES, history_needed
 from quadfdi.models.tick import Tick
 from quadfdi.sim.run import simulate
@@ -57,13 +58,13 @@ def test_medians_come_from_healthy_rows_or_the_classifier_scaling() -> None:
     ratio = np.array(list(medians.values())) / [MEDIANS[0], 2 * MEDIANS[1], *MEDIANS[2:]]
     assert np.all((ratio > 1.0) & (ratio < 1.4))  # the largest of ~2000 windows' medians: ~1.2x the median
     default = Bundle.load(None)
-    assert calibration_medians(default) is None  # the committed default records none: not watched
+    assert recorded_medians(default) is None  # the committed default records none: not watched
     default.info["calibration_median"] = dict(zip(CALIBRATION_FEATURES, MEDIANS, strict=True))
-    assert calibration_medians(default) == MEDIANS
+    assert recorded_medians(default) == MEDIANS
     default.info["calibration_median"] = {**default.info["calibration_median"], "gyro3raw_roll": "x"}
-    assert calibration_medians(default) is None
+    assert recorded_medians(default) is None
     default.info["calibration_median"] = {"gyro0.5_roll": 0.1}  # medians of other features: not calibrated
-    assert calibration_medians(default) is None
+    assert recorded_medians(default) is None
 
 
 def test_a_vehicle_far_noisier_than_training_is_out_of_calibration_not_faulty() -> None:
