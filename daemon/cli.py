@@ -476,14 +476,14 @@ def train(logs: tuple[Path, ...], out_dir: Path, from_logs: bool, profile_path: 
 def _train_from_logs(data: tuple[Path, ...], out_dir: Path, profile_path: Path | None, seed: int,
                      as_json: bool) -> None:
     """`train --from-logs`: read the logs with their profile, train, write the model directory."""
-    from quadfdi.core.profile import Autopilot, VehicleProfile
+    from quadfdi.core.profile import VehicleProfile
     from quadfdi.models.errors import DataError
     from quadfdi.models.log_training import train_from_logs
 
     check_folder_writable(out_dir)  # before the work, not after it
     say = _progress("train")
     profile, logs = _read_logs(data, profile_path, say)
-    profile = profile or VehicleProfile(autopilot=Autopilot.QUADFDI)
+    profile = profile or VehicleProfile()  # this project's simulator
     try:
         report = train_from_logs(logs, profile, seed=seed, progress=say)
     except DataError as exc:
