@@ -5,9 +5,10 @@ The healthy "logs" are simulated flights of that airframe (the example's noise a
 families' references), taken as the telemetry carries them (Flight.from_log: float32), which is what
 reading their tlogs gives; the classifier never sees a simulated fault. The held-out suite has seeds of its
 own: abrupt faults of every sensor, size (0.05-0.2) and sign, and fault-free flights for the false alarms.
-Prints the suite's table (isolation by size, delay, false alarms per hour).
+Prints the suite's table (isolation by size, delay, false alarms per hour), once per `--suite-seed` (the
+same model on other draws of the suite: choose on one, report on another).
 
-    python bench/airframe_from_logs.py [--logs 8] [--per-cell 2] [--free-hours 2]
+    python bench/airframe_from_logs.py [--logs 8] [--per-cell 2] [--free-hours 2] [--suite-seed N ...]
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ def main() -> None:
     parser.add_argument("--logs", type=int, default=8, help="healthy flights of LOG_S s to train on")
     parser.add_argument("--per-cell", type=int, default=2)
     parser.add_argument("--free-hours", type=float, default=2.0)
+    parser.add_argument("--suite-seed", type=int, action="append",
+                        help=f"the held-out suite's seed, repeatable (default {SUITE_SEED})")
     args = parser.parse_args()
     start = time.perf_counter()
     logs = []
@@ -49,15 +52,18 @@ def main() -> None:
         logs.append((f"healthy{i}", [Flight.from_log(simulate(_on_airframe(spec.scenario)))]))
     report = train_from_logs(logs, VehicleProfile(), progress=print)
     trained = time.perf_counter() - start
-    suite = [replace(s, scenario=_on_airframe(s.scenario)) for s in
-             heldout_suite(per_cell=args.per_cell, free_hours=args.free_hours, seed=SUITE_SEED)]
+    print(f"trained on {args.logs} x {LOG_S:g} s of healthy flight in {trained:.0f} s; "
+          f"tick accuracy {report.train.accuracy}")
     with tempfile.TemporaryDirectory() as tmp:
         report.train.bundle.save(Path(tmp) / "model")
         detector = resolve(str(Path(tmp) / "model"))
-        results = [run_flight(detector, s) for s in suite]
-    print(f"trained on {args.logs} x {LOG_S:g} s of healthy flight in {trained:.0f} s; "
-          f"tick accuracy {report.train.accuracy}")
-    print(EvaluationReport(results, time.perf_counter() - start).table())
+        for seed in args.suite_seed or [SUITE_SEED]:
+            begun = time.perf_counter()
+            suite = [replace(s, scenario=_on_airframe(s.scenario)) for s in
+                     heldout_suite(per_cell=args.per_cell, free_hours=args.free_hours, seed=seed)]
+            results = [run_flight(detector, s) for s in suite]
+            print(f"\nsuite seed {seed}:")
+            print(EvaluationReport(results, time.perf_counter() - begun).table())
 
 
 if __name__ == "__main__":

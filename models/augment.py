@@ -3,7 +3,10 @@
 A vehicle's own healthy logs carry no faults, so `quadfdi train --from-logs` makes them: every kind of
 sensor fault (abrupt, drift, stuck, noise, scale, intermittent) at a random onset into one recorded
 output. Sizes are multiples of that vehicle's own healthy spread of the channel (`Calibration`), so a
-vehicle with a noisy roll learns roll faults above its roll noise, not above ours.
+vehicle with a noisy roll learns roll faults above its roll noise, not above ours. An offset step (abrupt,
+intermittent) is sized in the spread of the shortest residual windows where that is the smaller: a step
+stands out there first, and a vehicle whose 2-3 s altitude residual is wide (slow airframes) would otherwise
+never be taught the steps that its 0.2 s one shows plainly.
 
 Open-loop injection misses the autopilot's reaction to a real fault: an estimator that takes a bad
 sensor in its attitude or height estimate moves the estimate over seconds, and the controller then moves
@@ -53,16 +56,26 @@ SETTLE_S, VISIBLE = 0.3, 1.5
 STEP_VISIBLE_S = 6.0
 
 
+#: The kinds whose fault is an offset step, sized in `Calibration.unit`.
+STEP_KINDS = (Kind.ABRUPT, Kind.INTERMITTENT)
+
+
 @dataclass(frozen=True)
 class Calibration:
-    """A vehicle's healthy spread per output (z m, roll/pitch/yaw rad), of its 2-3 s kinematic residuals: what
-    fault sizes are measured in."""
+    """A vehicle's healthy spread per output (z m, roll/pitch/yaw rad): `spread` of its 2-3 s kinematic residuals,
+    what fault sizes are measured in, and `step` of its shortest ones (0.2 s accelerometer, 0.5 s gyro)."""
 
     spread: tuple[float, float, float, float]
+    step: tuple[float, float, float, float]
 
-    def to_dict(self) -> dict[str, float]:
+    def unit(self, output: int, kind: Kind) -> float:
+        """What a fault of `kind` on `output` is sized in: an offset step in the smaller of the two spreads."""
+        return min(self.spread[output], self.step[output]) if kind in STEP_KINDS else self.spread[output]
+
+    def to_dict(self) -> dict[str, dict[str, float]]:
         """Per output name, for the model's manifest."""
-        return {o: round(float(s), 6) for o, s in zip(OUTPUTS, self.spread, strict=True)}
+        return {name: {o: round(float(s), 6) for o, s in zip(OUTPUTS, values, strict=True)}
+                for name, values in (("spread", self.spread), ("step", self.step))}
 
 
 @dataclass(frozen=True)
@@ -94,7 +107,7 @@ def draw(rng: np.random.Generator, flight: Flight, calibration: Calibration, kin
     if kind is Kind.INPUT:
         return Injection(output, kind, onset, float(rng.choice([-1.0, 1.0]) * _log_uniform(rng, *SIZE_RANGE[kind])))
     low, high = SIZE_RANGE[kind]
-    unit = calibration.spread[output]
+    unit = calibration.unit(output, kind)
     size = _log_uniform(rng, low, high) * unit
     sign = 1.0 if kind in (Kind.NOISE, Kind.STUCK) else float(rng.choice([-1.0, 1.0]))
     return Injection(output, kind, onset, sign * size, unit, tau_s=float(rng.uniform(1.0, 10.0)),

@@ -11,7 +11,10 @@
 3. Augment: every modelled stretch of every log is featurised as it is (healthy) and in copies with one
    injected fault each (models.augment), the same kernels the live pipeline runs.
 4. Train the MLP (models.training.fit_classifier) with the same split by whole logs as the
-   identification: the validation logs' rows never train.
+   identification: the validation logs' rows never train. All of its L-BFGS iterations run and the
+   weights of the lowest validation loss are kept: that loss plateaus and bumps for tens of iterations
+   (stopping 50 after the best stopped a slow airframe's training on such a bump, at its 27th iteration,
+   with its altitude steps given p(z) 0.5; run on, its best came at the 241st, with p(z) 0.94).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from .calibration import CALIBRATION_FEATURES, evidence_gates, healthy_medians
 from .errors import DataError
 from .flight import Flight
 from .identify import RATE_HZ, decimate, identify_logs, modelled_stretches, split_half, validation_logs
-from .residuals import FEATURES, ModelArrays, flight_features, history_needed
+from .residuals import ACCEL_HORIZONS, ANGLES, FEATURES, GYRO_HORIZONS, ModelArrays, flight_features, history_needed
 from .thrust_gate import full_thrust
 from .training import TrainReport, fit_classifier, training_rows
 
@@ -38,11 +41,11 @@ Progress = Callable[[str], None]
 #: A vehicle's spread per output, which sizes the injected faults: the 99th percentile of |value| over its
 #: healthy ticks of the calibration features (models.calibration: the 2-3 s kinematic windows).
 CALIBRATION_PERCENTILE = 99.0
+#: Per output, its shortest kinematic window (the 0.2 s accelerometer, the 0.5 s gyro): where an offset step
+#: stands out first, so its spread sizes the injected steps (models.augment.Calibration.unit).
+STEP_SPREAD_FEATURES = (ACCEL_HORIZONS[0].name("accel", "z"), *(GYRO_HORIZONS[0].name("gyro", o) for o in ANGLES))
 #: Augmented copies per minute of modelled flight (each with one fault at a random onset).
 COPIES_PER_MINUTE = 20
-#: L-BFGS iterations without a better validation loss before training stops (the best weights are kept): the
-#: validation logs are other flights, and past this the classifier learns the training flights, not the vehicle.
-PATIENCE = 50
 #: The least scale of each feature kind (m, rad): what float32 telemetry resolves, not a vehicle's spread
 #: (which sets the scale above it; the simulator's SCALE_FLOOR would hide a quiet vehicle's faults).
 SCALE_FLOOR = {"gyro": 1e-4, "accel": 1e-3, "hw": 1e-3, "stuck": 0.1}
@@ -69,14 +72,17 @@ class LogTrainReport:
 def calibrate(features: list[np.ndarray]) -> Calibration:
     """The vehicle's healthy spread per output from the featurised healthy stretches."""
     stack = np.concatenate(features) if features else np.zeros((0, len(FEATURES)))
-    spread = []
-    for name in CALIBRATION_FEATURES:
-        x = np.abs(stack[:, FEATURES.index(name)])
-        x = x[np.isfinite(x)]
-        if x.size < 100:
-            raise DataError("too little clean flight under thrust to calibrate to the vehicle (need 10 s)")
-        spread.append(float(np.percentile(x, CALIBRATION_PERCENTILE)))
-    return Calibration(tuple(spread))
+
+    def spread(names: tuple[str, ...]) -> tuple[float, ...]:
+        out = []
+        for name in names:
+            x = np.abs(stack[:, FEATURES.index(name)])
+            x = x[np.isfinite(x)]
+            if x.size < 100:
+                raise DataError("too little clean flight under thrust to calibrate to the vehicle (need 10 s)")
+            out.append(float(np.percentile(x, CALIBRATION_PERCENTILE)))
+        return tuple(out)
+    return Calibration(spread(CALIBRATION_FEATURES), spread(STEP_SPREAD_FEATURES))
 
 
 def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfile, *, seed: int = 7,
@@ -105,7 +111,9 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     training_healthy = [x for h, v in zip(healthy, side, strict=True) if not v for x in h]
     calibration = calibrate(training_healthy)
     say("healthy spread (99th percentile of the 2-3 s kinematic residuals): "
-        + ", ".join(f"{k} {v:.3g}" for k, v in calibration.to_dict().items()))
+        + ", ".join(f"{k} {v:.3g}" for k, v in calibration.to_dict()["spread"].items())
+        + "; of the shortest (offset steps are sized in the smaller): "
+        + ", ".join(f"{k} {v:.3g}" for k, v in calibration.to_dict()["step"].items()))
     rng = np.random.default_rng(seed)
     rows, part_of = [], []
     for i, (stretches, feats) in enumerate(zip(parts, healthy, strict=True)):
@@ -125,7 +133,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     held = np.isin(part_of, val_parts)
     split = {"train": np.flatnonzero(~held), "validation": np.flatnonzero(held)}
     report = fit_classifier(ident.model, rows, seed=seed, hidden=hidden, progress=say, split=split, floor=SCALE_FLOOR,
-                            features=FEATURES, patience=PATIENCE)
+                            features=FEATURES)
     bundle = report.bundle
     bundle.profile = profile
     held_healthy = np.concatenate([x for h, v in zip(healthy, side, strict=True) if v for x in h])

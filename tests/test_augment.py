@@ -10,7 +10,7 @@ from quadfdi.core.names import CLASSES
 from quadfdi.models.augment import Calibration, Injection, Kind, draw, inject, labels
 from quadfdi.models.flight import Flight
 
-CAL = Calibration((0.1, 0.005, 0.004, 0.02))
+CAL = Calibration((0.1, 0.005, 0.004, 0.02), (0.03, 0.008, 0.002, 0.02))
 
 
 def _flight(seconds: float = 60.0, rate: float = 10.0) -> Flight:
@@ -72,6 +72,22 @@ def test_draws_are_sized_by_the_calibration_and_deterministic() -> None:
         f = draw(rng, flight, CAL, margin_s=12.0)
         assert 12.0 <= f.onset_s <= 115.0
         if f.kind is Kind.ABRUPT:
-            assert f.unit == CAL.spread[f.output]
+            assert f.unit == min(CAL.spread[f.output], CAL.step[f.output])
             assert 2.0 * f.unit <= abs(f.magnitude) <= 30.0 * f.unit
+        elif f.kind in (Kind.DRIFT, Kind.LAGGED, Kind.SCALE):
+            assert f.unit == CAL.spread[f.output]
     assert {draw(rng, flight, CAL).kind for _ in range(300)} == set(Kind)
+
+
+def test_an_offset_step_is_sized_in_the_smaller_spread() -> None:
+    # a slow airframe's 2-3 s altitude residual is three times its 0.2 s one: its steps of a few 0.2 s spreads
+    # (plainly visible there) must be taught, which sizing by the wide spread alone never did
+    rng = np.random.default_rng(3)
+    flight = _flight(120.0)
+    steps = [draw(rng, flight, CAL, Kind.ABRUPT) for _ in range(400)]
+    z = [abs(f.magnitude) for f in steps if f.output == 0]
+    assert min(z) < 2.0 * CAL.spread[0] and max(z) <= 30.0 * CAL.step[0]
+    roll = [f for f in steps if f.output == 1]  # its short window is the wider: the 2-3 s spread sizes it
+    assert all(f.unit == CAL.spread[1] for f in roll)
+    drifts = [draw(rng, flight, CAL, Kind.DRIFT) for _ in range(100)]
+    assert all(f.unit == CAL.spread[f.output] for f in drifts)
