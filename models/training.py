@@ -130,7 +130,7 @@ def train(*, seed: int = 7, n_fault: int = 960, n_free: int = 240, baseline: boo
         say("using the given Hammerstein-Wiener model")
     fits = {name: round(float(v), 2) for name, v in
             zip(("z", "roll", "pitch", "yaw"), fit_percent(ident[0].y, hw.predict(ident[0])), strict=True)}
-    specs = training_suite(n_fault, n_free, seed=seed * 1000 + 1_000_000, randomise=randomise)
+    specs = training_specs(seed, n_fault, n_free, randomise)
     rows = featurise(ModelArrays.of(hw), specs, say, workers)
     report = fit_classifier(hw, rows, seed=seed, baseline=baseline, hidden=hidden, progress=say)
     report.seconds = time.perf_counter() - start
@@ -139,6 +139,11 @@ def train(*, seed: int = 7, n_fault: int = 960, n_free: int = 240, baseline: boo
                               flights={"fault": n_fault, "fault_free": n_free, **report.flights},
                               randomised_fraction=randomise)
     return report
+
+
+def training_specs(seed: int, n_fault: int, n_free: int, randomise: float) -> list[FlightSpec]:
+    """The training flights of `train` for a seed: the `n_fault` fault flights, then the `n_free` fault-free ones."""
+    return training_suite(n_fault, n_free, seed=seed * 1000 + 1_000_000, randomise=randomise)
 
 
 def fit_classifier(hw: HammersteinWiener, rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]], *, seed: int,
@@ -187,15 +192,20 @@ def fit_classifier(hw: HammersteinWiener, rows: list[tuple[np.ndarray, np.ndarra
         x, y, w = stack(idx)
         keep = w > 0
         accuracy[name] = round(bundle.mlp.accuracy(bundle.scale(x)[keep], y[keep]), 4)
+    bundle.info = {
+        "kind": "baseline (paper 4-10-5 on HW residuals)" if baseline else "default",
+        "training_seed": seed, "data_hash": data_hash(rows), "tick_accuracy_by_flight_split": accuracy,
+        "classes": list(CLASSES), "versions": {"python": platform.python_version(), "numpy": np.__version__}}
+    return TrainReport(bundle, time.perf_counter() - start, accuracy, {k: int(v.size) for k, v in split.items()})
+
+
+def data_hash(rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> str:
+    """SHA-256 of the training rows' features and labels (the manifest's "data_hash": same flights, same hash)."""
     digest = hashlib.sha256()
     for x, y, _ in rows:
         digest.update(x.tobytes())
         digest.update(y.tobytes())
-    bundle.info = {
-        "kind": "baseline (paper 4-10-5 on HW residuals)" if baseline else "default",
-        "training_seed": seed, "data_hash": digest.hexdigest(), "tick_accuracy_by_flight_split": accuracy,
-        "classes": list(CLASSES), "versions": {"python": platform.python_version(), "numpy": np.__version__}}
-    return TrainReport(bundle, time.perf_counter() - start, accuracy, {k: int(v.size) for k, v in split.items()})
+    return digest.hexdigest()
 
 
 def train_paper(seed: int = 7, progress: Progress | None = None) -> dict:
