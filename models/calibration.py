@@ -9,7 +9,8 @@ and raises no sensor fault, since a vehicle noisier than its training would othe
 every channel it is noisier on; below BACK_RATIO on every output it is back. A median over half a minute is
 moved by a fault only after it has lasted about half that long, seconds after the fault itself was raised.
 The watch forgets nothing at a restart (a landing, a gap): a vehicle is noisy in every flight. It judges
-from MIN_S of ticks on; what the first MIN_S of a run raise is not guarded.
+from MIN_S of ticks on; what the first MIN_S of a run raise is not guarded. While a sensor fault is raised it
+takes no ticks (models.pipeline) and keeps its verdict: that spread is the fault's, not the vehicle's.
 """
 
 from __future__ import annotations
