@@ -9,8 +9,9 @@ and raises no sensor fault, since a vehicle noisier than its training would othe
 every channel it is noisier on; below BACK_RATIO on every output it is back. A median over half a minute is
 moved by a fault only after it has lasted about half that long, seconds after the fault itself was raised.
 The watch forgets nothing at a restart (a landing, a gap): a vehicle is noisy in every flight. It judges
-from MIN_S of ticks on; what the first MIN_S of a run raise is not guarded. While a sensor fault is raised it
-takes no ticks (models.pipeline) and keeps its verdict: that spread is the fault's, not the vehicle's.
+from MIN_S of ticks on; what the first MIN_S of a run raise is not guarded. Once it has judged, it takes no
+ticks while a sensor fault is raised and keeps its verdict (`CalibrationWatch.update`): that spread is the
+fault's, not the vehicle's.
 """
 
 from __future__ import annotations
@@ -89,8 +90,14 @@ class CalibrationWatch:
         self.ratios: np.ndarray | None = None
         self.out = False
 
-    def update(self, raw: np.ndarray) -> bool:
-        """Take one tick's raw features; whether the vehicle is out of calibration now."""
+    def update(self, raw: np.ndarray, faulted: bool = False) -> bool:
+        """Take one tick's raw features; whether the vehicle is out of calibration now. While a sensor fault is
+        raised (`faulted`) a watch that has judged takes no ticks and keeps its verdict: a fault the autopilot
+        flies spreads the residuals too, and is no other vehicle (judged on them, a vehicle flying a false tilt
+        was out of calibration when the sensor stepped back, and its fault never cleared). One that has not
+        judged yet goes on filling: a vehicle far noisier than training may raise a fault in its first seconds."""
+        if faulted and self.ratios is not None:
+            return self.out
         self.ring[self.at] = np.abs(raw[_INDEX])
         self.at = (self.at + 1) % self.ring.shape[0]
         self.filled = min(self.filled + 1, self.ring.shape[0])

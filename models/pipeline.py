@@ -394,12 +394,8 @@ class Pipeline:
         else:
             residual = raw[:4]
             state.classified += 1
-            # (a watch only comes with a classifier: models/calibration.py recorded_medians). It takes the ticks without
-            # a raised fault only: a fault the autopilot flies spreads the residuals too, and is no other vehicle
-            # (judged on them, a vehicle flying a false tilt was out of calibration when the sensor stepped back, and
-            # its fault never cleared)
-            watch = state.calibration
-            uncalibrated = watch is not None and (watch.out if state.decider.active else watch.update(raw))
+            # (a watch only comes with a classifier: models/calibration.py recorded_medians)
+            uncalibrated = state.calibration is not None and state.calibration.update(raw, bool(state.decider.active))
             state.uncalibrated += uncalibrated
             if self.bundle.mlp is None or uncalibrated:  # residuals only: no classifier yet, or no class to trust
                 proba = None
