@@ -110,10 +110,11 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     healthy = [[flight_features(arrays, s) for s in p] for p in parts]
     training_healthy = [x for h, v in zip(healthy, side, strict=True) if not v for x in h]
     calibration = calibrate(training_healthy)
+    spreads = calibration.to_dict()
     say("healthy spread (99th percentile of the 2-3 s kinematic residuals): "
-        + ", ".join(f"{k} {v:.3g}" for k, v in calibration.to_dict()["spread"].items())
+        + ", ".join(f"{k} {v:.3g}" for k, v in spreads["spread"].items())
         + "; of the shortest (offset steps are sized in the smaller): "
-        + ", ".join(f"{k} {v:.3g}" for k, v in calibration.to_dict()["step"].items()))
+        + ", ".join(f"{k} {v:.3g}" for k, v in spreads["step"].items()))
     rng = np.random.default_rng(seed)
     rows, part_of = [], []
     for i, (stretches, feats) in enumerate(zip(parts, healthy, strict=True)):
