@@ -23,8 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from quadfdi.core.errors import QuadfdiError
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.calibration import evidence_gates, healthy_medians
+from quadfdi.models.errors import DataError, ModelFileError
 from quadfdi.models.residuals import ModelArrays
 from quadfdi.models.training import TICK_STRIDE, data_hash, featurise, training_specs
 
@@ -36,7 +38,8 @@ def stamp(folder: Path, only: str | None = None, verify: bool = False, say: Prog
     bundle = Bundle.load(folder)
     info = bundle.info
     if info.get("kind") != "default" or bundle.profile is not None:
-        raise SystemExit(f"{folder}: not a model `quadfdi train` trained on the simulator (kind {info.get('kind')!r})")
+        raise ModelFileError(f"{folder}: not a model `quadfdi train` trained on the simulator "
+                             f"(kind {info.get('kind')!r})")
     n_fault, n_free = info["flights"]["fault"], info["flights"]["fault_free"]
     specs = training_specs(info["training_seed"], n_fault, n_free, info.get("randomised_fraction", 0.0))
     arrays = ModelArrays.of(bundle.hw)
@@ -44,7 +47,7 @@ def stamp(folder: Path, only: str | None = None, verify: bool = False, say: Prog
         rows = featurise(arrays, specs, say)
         own = [(x[:, bundle.index], y, w) for x, y, w in rows]
         if info["data_hash"] not in (data_hash(rows), data_hash(own)):
-            raise SystemExit(f"{folder}: the training flights flown again are not the model's (data_hash differs)")
+            raise DataError(f"{folder}: the training flights flown again are not the model's (data_hash differs)")
         say("data_hash matches: these are the model's training flights")
         rows = rows[n_fault:]
     else:
@@ -68,7 +71,10 @@ def main() -> None:
     ap.add_argument("--only", choices=("gate", "watch"), help="write only the evidence gate or only the medians")
     ap.add_argument("--verify", action="store_true", help="fly every training flight and check the data hash")
     args = ap.parse_args()
-    print(json.dumps(stamp(args.model, args.only, args.verify), indent=2))
+    try:
+        print(json.dumps(stamp(args.model, args.only, args.verify), indent=2))
+    except QuadfdiError as e:  # a wrong folder or model: one line, exit 2
+        ap.error(str(e))
 
 
 if __name__ == "__main__":

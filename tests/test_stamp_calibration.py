@@ -52,4 +52,9 @@ def test_a_model_trained_elsewhere_is_refused(tmp_path: Path) -> None:
     bundle = Bundle.load(None)
     bundle.info["kind"] = "from logs"
     run = _stamp(bundle.save(tmp_path / "m"))
-    assert run.returncode != 0 and "not a model `quadfdi train` trained on the simulator" in run.stderr
+    assert run.returncode == 2 and "not a model `quadfdi train` trained on the simulator" in run.stderr
+
+
+def test_a_folder_that_is_no_model_is_a_one_line_usage_error(tmp_path: Path) -> None:
+    run = _stamp(tmp_path / "missing")
+    assert run.returncode == 2 and "not a model directory" in run.stderr and "Traceback" not in run.stderr
