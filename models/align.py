@@ -121,7 +121,7 @@ class _Held:
 class _Vehicle:
     """Per-sysid state."""
 
-    __slots__ = ("alt", "u", "accel", "imu_rank", "last_ms", "last_t", "yaw", "reset", "stats", "p0")
+    __slots__ = ("alt", "u", "accel", "imu_rank", "last_ms", "last_t", "yaw", "reset", "stats", "p0", "mag", "mag_t")
 
     def __init__(self) -> None:
         self.alt = _Held()
@@ -134,6 +134,8 @@ class _Vehicle:
         self.reset = True
         self.stats = VehicleStats()
         self.p0 = math.nan  # the ground reference of a barometric altitude: the first reading since boot
+        self.mag: tuple[float, float, float] | None = None  # the latest compass reading unlike the one before
+        self.mag_t = math.nan  # the tick time before it arrived (its age is measured on the ATTITUDE clock)
 
     def reboot(self) -> None:
         """Start the vehicle afresh, keeping only what arrived since the last tick (the new boot's first sample)."""
@@ -144,6 +146,7 @@ class _Vehicle:
         self.yaw = math.nan
         self.reset = True
         self.p0 = math.nan
+        self.mag, self.mag_t = None, math.nan
         s = self.stats
         s.reboots += 1
         s.input_first_t = s.input_last_t = math.nan
@@ -254,6 +257,7 @@ class Aligner:
             np.array(v.u.take(t, stale, _NAN4)),
             reset,
             held,
+            None if v.mag is None or not t - v.mag_t <= stale else np.array((*v.mag, t - v.mag_t)),
         )
 
     @staticmethod
@@ -281,6 +285,12 @@ class Aligner:
             v.accel.set((ax, ay, az))
         else:
             v.stats.invalid += 1
+            return
+        mag = (m.xmag, m.ymag, m.zmag)
+        # a compass is often read slower than the IMU message is sent: a new reading is one that differs from the
+        # last, timed by the tick before it (all zero: no compass; non-finite: corrupt, dropped)
+        if mag != v.mag and mag != (0, 0, 0) and all(math.isfinite(x) for x in mag):
+            v.mag, v.mag_t = mag, v.last_t
 
     def _statustext(self, v: _Vehicle, m: Any) -> None:
         """The autopilot saying its estimator reset (the profile's estimator_resets): the next tick restarts

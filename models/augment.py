@@ -17,12 +17,18 @@ the vehicle does; the HW residual sees the reaction.
 
 Input disturbances (a step on one control input, as a lost propeller or a gust leaves) are added as
 healthy examples: the HW residual then moves while the kinematic ones do not, which is no sensor fault.
+
+A yaw fault on a vehicle whose logs carry a compass is, half the time, the compass's: its heading is turned by
+the whole offset and the estimate's yaw by a random share of it (an estimator fusing the compass takes part of
+its error, and rejects or absorbs the rest). It is sized in the compass residual's own healthy spread: a compass
+is off by tens of degrees where the estimate's yaw, which the 2-3 s spreads measure, is off by a few.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Any
 
 import numpy as np
 
@@ -58,6 +64,10 @@ STEP_VISIBLE_S = 6.0
 
 #: The kinds whose fault is an offset step, sized in `Calibration.unit`.
 STEP_KINDS = (Kind.ABRUPT, Kind.INTERMITTENT)
+#: The kinds a compass fault may take (an offset of its heading that a share of reaches the yaw estimate).
+COMPASS_KINDS = (Kind.ABRUPT, Kind.LAGGED, Kind.DRIFT, Kind.NOISE, Kind.INTERMITTENT)
+#: Of the yaw faults of these kinds, the fraction drawn as compass faults (where the flight has a compass).
+COMPASS_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -67,15 +77,17 @@ class Calibration:
 
     spread: tuple[float, float, float, float]
     step: tuple[float, float, float, float]
+    compass: float = 0.0  # of its compass residual (rad; COMPASS_SPREAD_FEATURE): a compass fault's unit; 0: none
 
     def unit(self, output: int, kind: Kind) -> float:
         """What a fault of `kind` on `output` is sized in: an offset step in the smaller of the two spreads."""
         return min(self.spread[output], self.step[output]) if kind in STEP_KINDS else self.spread[output]
 
-    def to_dict(self) -> dict[str, dict[str, float]]:
+    def to_dict(self) -> dict[str, Any]:
         """Per output name, for the model's manifest."""
-        return {name: {o: round(float(s), 6) for o, s in zip(OUTPUTS, values, strict=True)}
-                for name, values in (("spread", self.spread), ("step", self.step))}
+        out: dict[str, Any] = {name: {o: round(float(s), 6) for o, s in zip(OUTPUTS, values, strict=True)}
+                               for name, values in (("spread", self.spread), ("step", self.step))}
+        return {**out, "compass": round(self.compass, 6)} if self.compass > 0 else out
 
 
 @dataclass(frozen=True)
@@ -89,6 +101,8 @@ class Injection:
     unit: float = 1.0  # the spread it was sized in: below VISIBLE of it, a tick is not taught
     tau_s: float = 0.0  # LAGGED
     period_s: float = 0.0  # INTERMITTENT
+    share: float = 1.0  # of the offset, what reaches the yaw estimate; below 1: the compass's fault, its heading
+    # turned by all of it
 
     @property
     def label(self) -> int:
@@ -108,10 +122,13 @@ def draw(rng: np.random.Generator, flight: Flight, calibration: Calibration, kin
         return Injection(output, kind, onset, float(rng.choice([-1.0, 1.0]) * _log_uniform(rng, *SIZE_RANGE[kind])))
     low, high = SIZE_RANGE[kind]
     unit = calibration.unit(output, kind)
+    share = 1.0
+    if output == 3 and kind in COMPASS_KINDS and calibration.compass > 0 and rng.random() < COMPASS_FRACTION:
+        share, unit = float(rng.uniform(0.0, 1.0)), calibration.compass  # a compass fault, in the compass's spread
     size = _log_uniform(rng, low, high) * unit
     sign = 1.0 if kind in (Kind.NOISE, Kind.STUCK) else float(rng.choice([-1.0, 1.0]))
     return Injection(output, kind, onset, sign * size, unit, tau_s=float(rng.uniform(1.0, 10.0)),
-                     period_s=float(rng.uniform(2.0, 10.0)))
+                     period_s=float(rng.uniform(2.0, 10.0)), share=share)
 
 
 def _log_uniform(rng: np.random.Generator, low: float, high: float) -> float:
@@ -119,7 +136,8 @@ def _log_uniform(rng: np.random.Generator, low: float, high: float) -> float:
 
 
 def inject(flight: Flight, fault: Injection, rng: np.random.Generator) -> Flight:
-    """The flight with the fault in its recorded output (or, for INPUT, its control input)."""
+    """The flight with the fault in its recorded output (or, for INPUT, its control input; for a compass fault, in
+    its compass, and a share of it reached through a first-order lag of tau_s in the yaw)."""
     since = flight.t - fault.onset_s
     on = since >= 0
     y, u = flight.y.copy(), flight.u.copy()
@@ -127,8 +145,20 @@ def inject(flight: Flight, fault: Injection, rng: np.random.Generator) -> Flight
     if fault.kind is Kind.INPUT:
         scale = np.nanmedian(np.abs(u[:, 0])) if j == 0 else np.nanstd(u[:, j])
         u[on, j] += fault.magnitude * (scale if np.isfinite(scale) and scale > 0 else 1.0)
-        return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset)
-    col = y[:, j]
+        return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset, flight.compass)
+    y[:, j] = _faulted(y[:, j], fault, since, rng)
+    if fault.share == 1.0:
+        return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset, flight.compass)
+    delta = y[:, j] - flight.y[:, j]
+    y[:, j] = flight.y[:, j] + fault.share * _lagged(delta, flight.t, fault.tau_s)
+    compass = turn_compass(flight.compass, flight.y, delta)
+    return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset, compass)
+
+
+def _faulted(col: np.ndarray, fault: Injection, since: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+    """A copy of one recorded output with the fault in it (`rng` draws a NOISE fault's noise)."""
+    col = col.copy()
+    on = since >= 0
     if fault.kind is Kind.ABRUPT:
         col[on] += fault.magnitude
     elif fault.kind is Kind.LAGGED:
@@ -138,7 +168,7 @@ def inject(flight: Flight, fault: Injection, rng: np.random.Generator) -> Flight
     elif fault.kind is Kind.STUCK:
         if on.any():
             col[on] = col[np.flatnonzero(on)[0]]
-    elif fault.kind is Kind.NOISE:
+    elif fault.kind is Kind.NOISE and rng is not None:
         col[on] += fault.magnitude * rng.standard_normal(int(on.sum()))
     elif fault.kind is Kind.SCALE:
         base = col[np.flatnonzero(on)[0]] if on.any() else 0.0
@@ -146,7 +176,37 @@ def inject(flight: Flight, fault: Injection, rng: np.random.Generator) -> Flight
         col[on] = base + (col[on] - base) * (1.0 + fault.magnitude / typical)
     elif fault.kind is Kind.INTERMITTENT:
         col[on & (np.mod(since, fault.period_s) < 0.5 * fault.period_s)] += fault.magnitude
-    return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset)
+    return col
+
+
+def _lagged(x: np.ndarray, t: np.ndarray, tau_s: float) -> np.ndarray:
+    """x through a first-order lag of time constant tau_s (from rest; none for 0): how an estimator converges on a
+    sensor."""
+    if tau_s <= 0.0:
+        return x.copy()
+    out = np.empty_like(x)
+    state = 0.0
+    for k in range(x.size):
+        a = 1.0 - np.exp(-(t[k] - t[k - 1]) / tau_s) if k else 0.0
+        state += a * (x[k] - state)
+        out[k] = state
+    return out
+
+
+def turn_compass(compass: np.ndarray, y: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Compass readings (N, 4) whose tilt-compensated heading (models.residuals.compass_offset) is turned by
+    `delta` (rad) per tick: the field levelled with the attitude's roll and pitch, rotated about the vertical, and
+    put back in the body frame."""
+    cr, sr, cp, sp = np.cos(y[:, 1]), np.sin(y[:, 1]), np.cos(y[:, 2]), np.sin(y[:, 2])
+    mx, my, mz = compass[:, 0], compass[:, 1], compass[:, 2]
+    vz = my * sr + mz * cr
+    xh, yh, zh = mx * cp + vz * sp, my * cr - mz * sr, -mx * sp + vz * cp
+    c, s = np.cos(delta), np.sin(delta)  # heading = -atan2(yh, xh): +delta turns (xh, yh) by -delta
+    xh, yh = c * xh + s * yh, -s * xh + c * yh
+    vx, vz = xh * cp - zh * sp, xh * sp + zh * cp
+    out = compass.copy()
+    out[:, 0], out[:, 1], out[:, 2] = vx, yh * cr + vz * sr, -yh * sr + vz * cr
+    return out
 
 
 def labels(flight: Flight, faulty: Flight, fault: Injection) -> tuple[np.ndarray, np.ndarray]:
@@ -158,7 +218,9 @@ def labels(flight: Flight, faulty: Flight, fault: Injection) -> tuple[np.ndarray
     y[on] = fault.label
     if fault.kind is Kind.INPUT:
         return y, w
-    effect = np.abs(faulty.y[:, fault.output] - flight.y[:, fault.output])
+    col = flight.y[:, fault.output]
+    # a compass fault's effect is on its heading, which carries all of the offset
+    effect = np.abs((_faulted(col, fault, since, None) if fault.share < 1.0 else faulty.y[:, fault.output]) - col)
     if fault.kind is Kind.ABRUPT:
         effect = np.where(since < STEP_VISIBLE_S, effect, 0.0)
     elif fault.kind is Kind.INTERMITTENT:

@@ -16,6 +16,8 @@ import numpy as np
 
 from .tick import Tick
 
+_NAN4 = np.full(4, np.nan)
+
 
 class SimulatedTelemetry(Protocol):
     """What a simulated flight's log (quadfdi.sim.run.FlightLog) carries that a Flight is made of."""
@@ -42,6 +44,11 @@ class Flight:
     accel: np.ndarray  # (N, 3) specific force, FRD body (NaN where none)
     u: np.ndarray  # (N, 4) u_z, u_phi, u_theta, u_psi interval means (NaN where none)
     reset: np.ndarray  # (N,) bool: model state restarts at this tick
+    compass: np.ndarray | None = None  # (N, 4) compass reading and its age (Tick.compass); None: NaN, none sent
+
+    def __post_init__(self) -> None:
+        if self.compass is None:
+            self.compass = np.full((self.t.size, 4), np.nan)
 
     @property
     def n(self) -> int:
@@ -59,7 +66,7 @@ class Flight:
         if reset.size:
             reset[0] = True
         return Flight(self.t[start:stop], self.y[start:stop], self.gyro[start:stop], self.accel[start:stop],
-                      self.u[start:stop], reset)
+                      self.u[start:stop], reset, self.compass[start:stop])
 
     @classmethod
     def concat(cls, flights: list[Flight]) -> Flight:
@@ -68,7 +75,7 @@ class Flight:
             return cls.from_ticks([])
         parts = [f.slice(0, f.n) for f in flights]
         return cls(*(np.concatenate([getattr(f, name) for f in parts])
-                     for name in ("t", "y", "gyro", "accel", "u", "reset")))
+                     for name in ("t", "y", "gyro", "accel", "u", "reset", "compass")))
 
     @classmethod
     def from_log(cls, log: SimulatedTelemetry) -> Flight:
@@ -88,4 +95,5 @@ class Flight:
             return cls(np.zeros(0), empty, np.zeros((0, 3)), np.zeros((0, 3)), empty, np.zeros(0, bool))
         return cls(np.array([k.t for k in ticks]), np.array([k.y for k in ticks]),
                    np.array([k.gyro for k in ticks]), np.array([k.accel for k in ticks]),
-                   np.array([k.u for k in ticks]), np.array([k.reset for k in ticks]))
+                   np.array([k.u for k in ticks]), np.array([k.reset for k in ticks]),
+                   np.array([_NAN4 if k.compass is None else k.compass for k in ticks]))

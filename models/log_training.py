@@ -9,7 +9,9 @@
    percentile of its largest scaled residual on the validation logs' healthy ticks): a class counts as
    evidence only where its output stands out of that (models.calibration).
 3. Augment: every modelled stretch of every log is featurised as it is (healthy) and in copies with one
-   injected fault each (models.augment), the same kernels the live pipeline runs.
+   injected fault each (models.augment), the same kernels the live pipeline runs. Where the logs carry a
+   compass on most ticks, the compass features are used, with the vehicle's compass lag fitted first
+   (`fit_compass_lag`).
 4. Train the MLP (models.training.fit_classifier) with the same split by whole logs as the
    identification: the validation logs' rows never train. All of its L-BFGS iterations run and the
    weights of the lowest validation loss are kept: that loss plateaus and bumps for tens of iterations
@@ -33,7 +35,17 @@ from .calibration import CALIBRATION_FEATURES, evidence_gates, healthy_medians
 from .errors import DataError
 from .flight import Flight
 from .identify import RATE_HZ, decimate, identify_logs, modelled_stretches, split_half, validation_logs
-from .residuals import ACCEL_HORIZONS, ANGLES, FEATURES, GYRO_HORIZONS, ModelArrays, flight_features, history_needed
+from .residuals import (
+    ACCEL_HORIZONS,
+    ANGLES,
+    COMPASS_FEATURES,
+    FEATURES,
+    GYRO_HORIZONS,
+    ModelArrays,
+    compass_offsets,
+    flight_features,
+    history_needed,
+)
 from .thrust_gate import full_thrust
 from .training import TrainReport, fit_classifier, training_rows
 
@@ -44,11 +56,17 @@ CALIBRATION_PERCENTILE = 99.0
 #: Per output, its shortest kinematic window (the 0.2 s accelerometer, the 0.5 s gyro): where an offset step
 #: stands out first, so its spread sizes the injected steps (models.augment.Calibration.unit).
 STEP_SPREAD_FEATURES = (ACCEL_HORIZONS[0].name("accel", "z"), *(GYRO_HORIZONS[0].name("gyro", o) for o in ANGLES))
+#: The compass residual whose healthy spread sizes the injected compass faults.
+COMPASS_SPREAD_FEATURE = COMPASS_FEATURES[1]
 #: Augmented copies per minute of modelled flight (each with one fault at a random onset).
 COPIES_PER_MINUTE = 20
 #: The least scale of each feature kind (m, rad): what float32 telemetry resolves, not a vehicle's spread
 #: (which sets the scale above it; the simulator's SCALE_FLOOR would hide a quiet vehicle's faults).
-SCALE_FLOOR = {"gyro": 1e-4, "accel": 1e-3, "hw": 1e-3, "stuck": 0.1}
+SCALE_FLOOR = {"gyro": 1e-4, "accel": 1e-3, "hw": 1e-3, "stuck": 0.1, "compass": 1e-3}
+#: The compass features are used where at least this share of the modelled ticks carry a compass reading.
+COMPASS_SHARE = 0.9
+#: The compass lags tried (s): how long before its age says a reading was taken.
+COMPASS_LAGS = np.arange(0.0, 0.305, 0.01)
 
 
 @dataclass
@@ -69,8 +87,8 @@ class LogTrainReport:
                 "tick_accuracy": self.train.accuracy}
 
 
-def calibrate(features: list[np.ndarray]) -> Calibration:
-    """The vehicle's healthy spread per output from the featurised healthy stretches."""
+def calibrate(features: list[np.ndarray], with_compass: bool = False) -> Calibration:
+    """The vehicle's healthy spread per output from the featurised healthy stretches (and of its compass residual)."""
     stack = np.concatenate(features) if features else np.zeros((0, len(FEATURES)))
 
     def spread(names: tuple[str, ...]) -> tuple[float, ...]:
@@ -82,7 +100,21 @@ def calibrate(features: list[np.ndarray]) -> Calibration:
                 raise DataError("too little clean flight under thrust to calibrate to the vehicle (need 10 s)")
             out.append(float(np.percentile(x, CALIBRATION_PERCENTILE)))
         return tuple(out)
-    return Calibration(spread(CALIBRATION_FEATURES), spread(STEP_SPREAD_FEATURES))
+    return Calibration(spread(CALIBRATION_FEATURES), spread(STEP_SPREAD_FEATURES),
+                       spread((COMPASS_SPREAD_FEATURE,))[0] if with_compass else 0.0)
+
+
+def fit_compass_lag(arrays: ModelArrays, stretches: list[Flight]) -> float:
+    """The compass lag (COMPASS_LAGS) at which the healthy difference of yaw and compass heading changes least
+    from tick to tick (the 99th percentile of its change): a heading taken at the wrong time moves with every turn."""
+    def spread(lag: float) -> float:
+        steps = []
+        for s in stretches:
+            d = np.diff(compass_offsets(arrays, s, lag))
+            steps.append(np.abs((d[np.isfinite(d)] + np.pi) % (2 * np.pi) - np.pi))
+        x = np.concatenate(steps)
+        return float(np.percentile(x, 99.0)) if x.size else np.inf
+    return float(min(COMPASS_LAGS, key=spread))
 
 
 def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfile, *, seed: int = 7,
@@ -107,14 +139,22 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     if not any(p for p, v in zip(parts, side, strict=True) if not v) or not any(
             p for p, v in zip(parts, side, strict=True) if v):
         raise DataError("too little flight under thrust on the training or the validation logs to train a classifier")
-    healthy = [[flight_features(arrays, s) for s in p] for p in parts]
+    estimation = [s for p, v in zip(parts, side, strict=True) if not v for s in p]
+    with_compass = sum(int(np.isfinite(s.compass[:, 0]).sum()) for s in estimation) \
+        >= COMPASS_SHARE * sum(s.n for s in estimation)
+    lag = fit_compass_lag(arrays, estimation) if with_compass else 0.0
+    features = FEATURES if with_compass else tuple(f for f in FEATURES if f not in COMPASS_FEATURES)
+    if with_compass:
+        say(f"compass: on {COMPASS_SHARE:.0%} of the ticks or more, its lag {lag:.2f} s")
+    healthy = [[flight_features(arrays, s, lag) for s in p] for p in parts]
     training_healthy = [x for h, v in zip(healthy, side, strict=True) if not v for x in h]
-    calibration = calibrate(training_healthy)
+    calibration = calibrate(training_healthy, with_compass)
     spreads = calibration.to_dict()
     say("healthy spread (99th percentile of the 2-3 s kinematic residuals): "
         + ", ".join(f"{k} {v:.3g}" for k, v in spreads["spread"].items())
         + "; of the shortest (offset steps are sized in the smaller): "
-        + ", ".join(f"{k} {v:.3g}" for k, v in spreads["step"].items()))
+        + ", ".join(f"{k} {v:.3g}" for k, v in spreads["step"].items())
+        + (f"; compass {calibration.compass:.3g}" if with_compass else ""))
     rng = np.random.default_rng(seed)
     rows, part_of = [], []
     for i, (stretches, feats) in enumerate(zip(parts, healthy, strict=True)):
@@ -125,7 +165,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
             for _ in range(n_copies):
                 fault = draw(rng, s, calibration, margin_s=margin)
                 faulty = inject(s, fault, rng)
-                rows.append(training_rows(flight_features(arrays, faulty), *labels(s, faulty, fault)))
+                rows.append(training_rows(flight_features(arrays, faulty, lag), *labels(s, faulty, fault)))
                 part_of.append(i)
         say(f"{names[i]}: {sum(len(r[1]) for r, p in zip(rows, part_of, strict=True) if p == i)} rows "
             f"({'validation' if side[i] else 'training'})")
@@ -134,7 +174,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     held = np.isin(part_of, val_parts)
     split = {"train": np.flatnonzero(~held), "validation": np.flatnonzero(held)}
     report = fit_classifier(ident.model, rows, seed=seed, hidden=hidden, progress=say, split=split, floor=SCALE_FLOOR,
-                            features=FEATURES)
+                            features=features)
     bundle = report.bundle
     bundle.profile = profile
     held_healthy = np.concatenate([x for h, v in zip(healthy, side, strict=True) if v for x in h])
@@ -148,6 +188,6 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
                          time.perf_counter() - start)
     bundle.info.update(kind="from logs", identify_residual_rms=ident.residual_rms,
                        calibration_median=healthy_medians(training_healthy, arrays.rate_hz),
-                       evidence_gate=list(gates), **{
+                       evidence_gate=list(gates), compass_lag_s=round(lag, 3), **{
         k: v for k, v in out.to_dict().items() if k != "tick_accuracy"}, train_seconds=round(out.seconds, 1))
     return out

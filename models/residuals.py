@@ -25,6 +25,11 @@ Every residual compares a measured output with a prediction made from an indepen
 - Stuck: fraction of the last second whose samples repeat the previous value exactly.
 - Tilt: mean of 1/(cos phi cos theta) - 1 over the last second (at large tilt, angle noise enters
   the vertical acceleration, so the accelerometer residual is less exact there).
+- Compass (models from logs that carry one): the yaw against the compass's heading, tilt-compensated with
+  the attitude at the reading's time (its age, plus the vehicle's compass lag, back along the gyro rates).
+  Their difference is a constant when healthy (declination, mounting); a window fit of it and the mean of
+  the last M s against that, as for the kinematic windows. A faulty compass moves the heading at once and
+  the estimate's yaw only in part (an estimator fusing it), so this sees what the yaw alone shows late.
 
 The same compiled kernels run over a whole flight (training, evaluation) and tick by tick over
 ring buffers (live): `flight_features` and `ResidualGenerator` give identical numbers.
@@ -75,6 +80,8 @@ HW_HORIZONS = (Horizon(1.0, 0.3, 0.1), Horizon(1.0, 1.0, 0.5))
 GYRO_HORIZONS = (Horizon(0.5, 0.5, 0.3), Horizon(1.0, 1.5, 0.8), Horizon(1.0, 3.0, 1.5),
                  Horizon(2.0, 3.0, 1.0, bias=False), Horizon(2.0, 8.0, 2.0, bias=False))
 ACCEL_HORIZONS = (Horizon(3.0, 0.2, 0.2), Horizon(5.0, 1.0, 1.0), Horizon(5.0, 2.0, 1.5))
+#: Compass windows (their constant is the healthy difference of heading and yaw; the 8 s one sees slow ramps).
+COMPASS_HORIZONS = (Horizon(2.0, 0.5, 0.3), Horizon(2.0, 1.5, 0.8), Horizon(3.0, 3.0, 1.5), Horizon(2.0, 8.0, 2.0))
 N_HW, N_GYRO, N_ACCEL = len(HW_HORIZONS), len(GYRO_HORIZONS), len(ACCEL_HORIZONS)
 NOISE_S, STUCK_S = 2.0, 1.0
 #: An interval whose acceleration may have moved the vehicle this much (m) more or less than its
@@ -94,6 +101,7 @@ COLUMNS_ARR = np.asarray(COLUMNS, np.int64)
 #: into extrapolation.
 LOG_FLOOR = 1e-4
 ANGLES = OUTPUTS[1:]
+_NO_COMPASS = np.full(4, np.nan)
 
 #: Feature names in order; the first four are the residuals at the shortest HW horizon.
 FEATURES: tuple[str, ...] = (
@@ -105,17 +113,21 @@ FEATURES: tuple[str, ...] = (
     *(f"noise_{o}" for o in OUTPUTS),
     *(f"stuck_{o}" for o in OUTPUTS),
     "tilt",
+    *(h.name("compass", "yaw") for h in COMPASS_HORIZONS),
 )
 N_FEATURES = len(FEATURES)
 #: The features that need more history than the others: a model without them keeps the shorter warm-up.
 LONG_FEATURES: tuple[str, ...] = tuple(GYRO_HORIZONS[-1].name("gyro", o) for o in ANGLES)
-#: Every feature but the long ones (the simulator's default model's inputs).
-BASE_FEATURES: tuple[str, ...] = tuple(f for f in FEATURES if f not in LONG_FEATURES)
+#: The compass features: only a model whose training logs carry a compass uses them.
+COMPASS_FEATURES: tuple[str, ...] = tuple(h.name("compass", "yaw") for h in COMPASS_HORIZONS)
+#: Every feature but the long and the compass ones (the simulator's default model's inputs).
+BASE_FEATURES: tuple[str, ...] = tuple(f for f in FEATURES if f not in LONG_FEATURES + COMPASS_FEATURES)
 
 
 def _specs(rate_hz: float) -> np.ndarray:
-    """(n, 4) int array of (nfit, h, m, bias): HW horizons, then gyro, then accel horizons."""
-    return np.array([h.samples(rate_hz) for h in (*HW_HORIZONS, *GYRO_HORIZONS, *ACCEL_HORIZONS)], np.int64)
+    """(n, 4) int array of (nfit, h, m, bias): HW horizons, then gyro, accel and compass horizons."""
+    return np.array([h.samples(rate_hz) for h in (*HW_HORIZONS, *GYRO_HORIZONS, *ACCEL_HORIZONS, *COMPASS_HORIZONS)],
+                    np.int64)
 
 
 def feature_needs(rate_hz: float) -> np.ndarray:
@@ -126,6 +138,7 @@ def feature_needs(rate_hz: float) -> np.ndarray:
     per += [int(horizon[N_HW + i]) for i in range(N_GYRO) for _ in ANGLES]
     per += [int(horizon[N_HW + N_GYRO + i]) for i in range(N_ACCEL)]
     per += [_scan(rate_hz)[0] + 2] + [round(NOISE_S * rate_hz) + 2] * (3 * len(OUTPUTS) + 1)
+    per += [int(horizon[N_HW + N_GYRO + N_ACCEL + i]) for i in range(len(COMPASS_HORIZONS))]
     return np.array(per, np.int64)
 
 
@@ -257,6 +270,48 @@ def window_residual(y, v, x, c0, c1, a, b, c, k, nfit, h, m, na, bias, out_x, ou
             pred += coef[p] * basis[i + 2, _column(na, p)]
         total += y[s + i] - (pwl(out_x, out_v, pred) if mapped else pred)
     return total / m
+
+
+@kernel
+def compass_offset(y, rate, c, lag):
+    """Yaw minus the compass heading (rad, wrapped to +-pi) at the compass reading's time: its age c[3] plus
+    `lag` s before the tick, the attitude taken back there along the Euler rates; NaN without a reading."""
+    tau = c[3] + lag
+    if not (math.isfinite(tau) and math.isfinite(c[0] + c[1] + c[2])):
+        return np.nan
+    roll, pitch = y[1] - tau * rate[0], y[2] - tau * rate[1]
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    xh = c[0] * cp + c[1] * sr * sp + c[2] * cr * sp  # the field levelled: FRD body -> heading frame
+    yh = c[1] * cr - c[2] * sr
+    if xh == 0.0 and yh == 0.0:
+        return np.nan
+    d = y[3] - tau * rate[2] + math.atan2(yh, xh)  # the heading is -atan2(yh, xh)
+    return (d + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@kernel
+def compass_residual(dc, k, nfit, h, m):
+    """Mean over ticks k-m+1..k of the compass offset minus its mean over the fit window s..k-h (s = k-h-nfit),
+    each taken against the window's first reading (wrapped: the offset is small, its level is not); 0.0, no
+    evidence, where either has readings on fewer than half its ticks."""
+    s = k - h - nfit
+    ref = np.nan
+    fit, n_fit, recent, n_recent = 0.0, 0, 0.0, 0
+    for kk in range(s, k + 1):
+        if dc[kk] != dc[kk]:
+            continue
+        if ref != ref:
+            ref = dc[kk]
+        d = (dc[kk] - ref + math.pi) % (2.0 * math.pi) - math.pi
+        if kk <= k - h:
+            fit += d
+            n_fit += 1
+        if kk > k - m:
+            recent += d
+            n_recent += 1
+    if 2 * n_fit < nfit + 1 or 2 * n_recent < m:
+        return 0.0
+    return recent / n_recent - fit / n_fit
 
 
 @kernel
@@ -415,7 +470,7 @@ def step_scan(y, up, k, n, jmin, dt, basis, e, scratch):
 
 
 @kernel
-def features_at(k, avail, y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out):
+def features_at(k, avail, y, x, v, rates, up, dc, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out):
     """All N_FEATURES at tick k from the histories (rows <= k), of which `avail` are clean; a window that
     reaches further back than that gives NaN (feature_needs)."""
     rows = 0
@@ -498,14 +553,27 @@ def features_at(k, avail, y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan
     for kk in range(k - n_stuck + 1, k + 1):
         total += 1.0 / max(math.cos(y[kk, 1]) * math.cos(y[kk, 2]), 0.1) - 1.0
     out[i] = total / n_stuck
+    i += 1
+    for hz in range(N_HW + N_GYRO + N_ACCEL, specs.shape[0]):
+        nfit, h, m = specs[hz, 0], specs[hz, 1], specs[hz, 2]
+        out[i] = np.nan if nfit + h + 2 > avail else compass_residual(dc, k, nfit, h, m)
+        i += 1
 
 
 @kernel
-def features_all(y, x, v, rates, up, run, need, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out):
+def features_all(y, x, v, rates, up, dc, run, need, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out):
     """features_at for every tick with at least `need` ticks of clean history; other rows stay NaN."""
     for k in range(y.shape[0]):
         if run[k] >= need:
-            features_at(k, run[k], y, x, v, rates, up, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out[k])
+            features_at(k, run[k], y, x, v, rates, up, dc, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck,
+                        out[k])
+
+
+@kernel
+def compass_all(y, rates, compass, lag, out):
+    """compass_offset at every tick."""
+    for k in range(y.shape[0]):
+        out[k] = compass_offset(y[k], rates[k], compass[k], lag)
 
 
 @kernel
@@ -520,9 +588,9 @@ def prepare_all(y, g, u, f, reset, dt, in_x, in_v, out_x, out_v, x, v, rates, up
 
 
 @kernel
-def stream_push(yb, gb, xb, vb, rb, ub, y, g, u, f, first, dt, in_x, in_v, out_x, out_v, scratch, w):
-    """Append one tick to the history buffers (oldest row dropped) and prepare its row; False (and
-    nothing appended) when its outputs, gyro or inputs are not all finite."""
+def stream_push(yb, gb, xb, vb, rb, ub, db, y, g, u, f, cm, lag, first, dt, in_x, in_v, out_x, out_v, scratch, w):
+    """Append one tick to the history buffers (oldest row dropped) and prepare its row and compass offset;
+    False (and nothing appended) when its outputs, gyro or inputs are not all finite."""
     for i in range(4):
         if not (math.isfinite(y[i]) and math.isfinite(u[i])):
             return False
@@ -537,6 +605,7 @@ def stream_push(yb, gb, xb, vb, rb, ub, y, g, u, f, first, dt, in_x, in_v, out_x
         vb[i] = vb[i + 1]
         rb[i] = rb[i + 1]
         ub[i] = ub[i + 1]
+        db[i] = db[i + 1]
     yb[last] = y
     gb[last] = g
     fc = np.empty(3)
@@ -545,6 +614,7 @@ def stream_push(yb, gb, xb, vb, rb, ub, y, g, u, f, first, dt, in_x, in_v, out_x
     prev = last if first else last - 1
     ub[last] = prepare_row(yb[prev], yb[last], gb[prev], gb[last], u, fc, dt, in_x, in_v, out_x, out_v,
                            xb[last], vb[last], rb[last], scratch, w)
+    db[last] = compass_offset(yb[last], rb[last], cm, lag)
     return True
 
 
@@ -586,17 +656,33 @@ def clean_run(flight: Flight) -> np.ndarray:
     return run
 
 
-def flight_features(model: ModelArrays, flight: Flight) -> np.ndarray:
-    """(N, N_FEATURES) raw features of a whole flight; NaN where a feature's history is too short (whole rows
-    before history_needed)."""
+def _prepared(model: ModelArrays, flight: Flight) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x, v, rates, up) of every tick: the mapped regressors, inverted outputs, Euler rates, vertical acceleration."""
     n = flight.n
     x, v, rates, up = np.empty((n, N_REGRESSORS)), np.empty((n, 4)), np.empty((n, 3)), np.empty(n)
     accel = np.where(np.isfinite(flight.accel), flight.accel, 0.0)
     prepare_all(flight.y, flight.gyro, flight.u, accel, flight.reset | (clean_run(flight) <= 1), model.dt,
                 model.in_x, model.in_v, model.out_x, model.out_v, x, v, rates, up)
-    out = np.full((n, N_FEATURES), np.nan)
+    return x, v, rates, up
+
+
+def compass_offsets(model: ModelArrays, flight: Flight, compass_lag_s: float = 0.0,
+                    rates: np.ndarray | None = None) -> np.ndarray:
+    """(N,) yaw minus the compass heading per tick (rad, wrapped; NaN without a reading): compass_offset."""
+    rates = _prepared(model, flight)[2] if rates is None else rates
+    out = np.empty(flight.n)
+    compass_all(flight.y, rates, flight.compass, compass_lag_s, out)
+    return out
+
+
+def flight_features(model: ModelArrays, flight: Flight, compass_lag_s: float = 0.0) -> np.ndarray:
+    """(N, N_FEATURES) raw features of a whole flight; NaN where a feature's history is too short (whole rows
+    before history_needed)."""
+    x, v, rates, up = _prepared(model, flight)
+    dc = compass_offsets(model, flight, compass_lag_s, rates)
+    out = np.full((flight.n, N_FEATURES), np.nan)
     rate = model.rate_hz
-    features_all(flight.y, x, v, rates, up, clean_run(flight), history_needed(rate), model.a, model.b, model.c,
+    features_all(flight.y, x, v, rates, up, dc, clean_run(flight), history_needed(rate), model.a, model.b, model.c,
                  model.out_x, model.out_v, _specs(rate), np.array(_scan(rate), np.int64), model.dt,
                  round(NOISE_S * rate), round(STUCK_S * rate), out)
     return out
@@ -605,15 +691,18 @@ def flight_features(model: ModelArrays, flight: Flight) -> np.ndarray:
 class ResidualGenerator:
     """Streaming features of one vehicle, tick by tick, over fixed-size history buffers."""
 
-    def __init__(self, model: ModelArrays, features: tuple[str, ...] = BASE_FEATURES) -> None:
-        """History for every feature; `update` gives them once `features` (the classifier's) are all defined."""
+    def __init__(self, model: ModelArrays, features: tuple[str, ...] = BASE_FEATURES,
+                 compass_lag_s: float = 0.0) -> None:
+        """History for every feature; `update` gives them once `features` (the classifier's) are all defined;
+        `compass_lag_s`: the vehicle's compass lag (models.log_training.fit_compass_lag)."""
         self.model = model
+        self.compass_lag_s = compass_lag_s
         rate = model.rate_hz
         self.need = history_needed(rate, features)
         size = history_needed(rate, FEATURES) + 2
         self._y, self._g = np.zeros((size, 4)), np.zeros((size, 3))
         self._x, self._v = np.zeros((size, N_REGRESSORS)), np.zeros((size, 4))
-        self._rates, self._up = np.zeros((size, 3)), np.zeros(size)
+        self._rates, self._up, self._dc = np.zeros((size, 3)), np.zeros(size), np.full(size, np.nan)
         self._scratch, self._w = np.empty(3), np.empty(N_REGRESSORS)
         self._specs, self._noise, self._stuck = _specs(rate), round(NOISE_S * rate), round(STUCK_S * rate)
         self._scan = np.array(_scan(rate), np.int64)
@@ -623,16 +712,17 @@ class ResidualGenerator:
         """The raw feature vector at this tick, or None while there is not enough clean history."""
         m = self.model
         first = tick.reset or self.run == 0
-        if not stream_push(self._y, self._g, self._x, self._v, self._rates, self._up, tick.y, tick.gyro, tick.u,
-                           tick.accel, first, m.dt, m.in_x, m.in_v, m.out_x, m.out_v, self._scratch, self._w):
+        if not stream_push(self._y, self._g, self._x, self._v, self._rates, self._up, self._dc, tick.y, tick.gyro,
+                           tick.u, tick.accel, _NO_COMPASS if tick.compass is None else tick.compass,
+                           self.compass_lag_s, first, m.dt, m.in_x, m.in_v, m.out_x, m.out_v, self._scratch, self._w):
             self.run = 0
             return None
         self.run = 1 if first else self.run + 1
         if self.run < self.need:
             return None
         out = np.empty(N_FEATURES)
-        features_at(self._y.shape[0] - 1, self.run, self._y, self._x, self._v, self._rates, self._up, m.a, m.b, m.c,
-                    m.out_x, m.out_v, self._specs, self._scan, m.dt, self._noise, self._stuck, out)
+        features_at(self._y.shape[0] - 1, self.run, self._y, self._x, self._v, self._rates, self._up, self._dc,
+                    m.a, m.b, m.c, m.out_x, m.out_v, self._specs, self._scan, m.dt, self._noise, self._stuck, out)
         return out
 
 

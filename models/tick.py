@@ -24,3 +24,6 @@ class Tick:
     u: np.ndarray  # (4,) u_z (N), u_phi, u_theta, u_psi (N m); NaN where no control stream
     reset: bool = False  # first tick after a start, gap or reboot: model state must restart here
     held: bool = False  # the altitude, inputs or IMU did not arrive since the previous tick (lost): held over
+    #: (4,) the latest compass reading, body FRD (any unit: only its direction is used), and its age at this tick
+    #: (s, on the ATTITUDE clock: since the tick before it arrived); None or NaN where the vehicle sends none.
+    compass: np.ndarray | None = None

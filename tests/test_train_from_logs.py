@@ -13,7 +13,7 @@ from quadfdi.core.profile import Autopilot
 from quadfdi.daemon.cli import main
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.calibration import CALIBRATION_FEATURES
-from quadfdi.models.residuals import FEATURES
+from quadfdi.models.residuals import COMPASS_FEATURES, FEATURES
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import QUICK_REFERENCES
 from quadfdi.sim.stream import write_tlog
@@ -43,7 +43,9 @@ def test_a_model_from_healthy_logs_is_calibrated_to_them_and_replays(healthy_log
     assert summary["split"] == {"estimation": [str(p) for p in healthy_logs[:2]], "validation": [str(healthy_logs[2])]}
     assert summary["tick_accuracy"]["validation"] > 0.5
     bundle = Bundle.load(out)
-    assert bundle.features == FEATURES and bundle.profile.autopilot is Autopilot.QUADFDI
+    # the simulator sends no compass: a model of its logs has every feature but the compass ones
+    assert bundle.features == tuple(f for f in FEATURES if f not in COMPASS_FEATURES)
+    assert bundle.profile.autopilot is Autopilot.QUADFDI and manifest_lag(out) == 0.0
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["kind"] == "from logs"
     assert set(manifest["calibration_median"]) == set(CALIBRATION_FEATURES)
@@ -72,3 +74,8 @@ def test_a_log_that_is_not_a_log_is_a_one_line_error(tmp_path: Path) -> None:
     result = CliRunner().invoke(main, ["train", "--from-logs", str(bad), "--out", str(tmp_path / "m")])
     assert result.exit_code == 2 and "Traceback" not in result.output
     assert len(result.stderr.strip().splitlines()[-1]) > 0 and str(bad) in result.stderr
+
+
+def manifest_lag(model: Path) -> float:
+    """The compass lag the model was trained with."""
+    return json.loads((model / "manifest.json").read_text())["compass_lag_s"]
