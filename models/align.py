@@ -1,7 +1,9 @@
 """The telemetry aligner: decoded pymavlink messages of one or more vehicles in, model ticks out.
 
 Each vehicle (MAVLink sysid) has its own state. ATTITUDE completes a tick, timed by its
-time_boot_ms; the latest altitude, control inputs and specific force are held to it. A held value
+time_boot_ms; the latest altitude, control inputs and specific force are held to it, and the latest
+compass reading with its age (a compass is often read slower than its message is sent: a reading is
+new when it differs from the last, and is timed by the tick before it arrived). A held value
 is stale, and the tick carries NaN for it, once more than `stale_s` has passed since the first tick
 it was held to. Ages are thus measured on the vehicle's ATTITUDE clock, so the other messages' own
 timestamps (whose clocks and widths differ by autopilot and message) are never needed.

@@ -17,6 +17,9 @@
    weights of the lowest validation loss are kept: that loss plateaus and bumps for tens of iterations
    (stopping 50 after the best stopped a slow airframe's training on such a bump, at its 27th iteration,
    with its altitude steps given p(z) 0.5; run on, its best came at the 241st, with p(z) 0.94).
+   The weights' L2 penalty is WEIGHT_DECAY: every augmented copy of a log shares its healthy background,
+   and with the simulator's 1e-4 the validation loss rose from its 25th iteration on (a few logs, learnt
+   by heart); with 1e-3 it stays at its lowest (ArduPilot SITL: 0.486 at the 25th against 0.465 at the 50th).
 """
 
 from __future__ import annotations
@@ -58,6 +61,8 @@ CALIBRATION_PERCENTILE = 99.0
 STEP_SPREAD_FEATURES = (ACCEL_HORIZONS[0].name("accel", "z"), *(GYRO_HORIZONS[0].name("gyro", o) for o in ANGLES))
 #: The compass residual whose healthy spread sizes the injected compass faults.
 COMPASS_SPREAD_FEATURE = COMPASS_FEATURES[1]
+#: The L2 penalty on the classifier's weights (the simulator's default training uses 1e-4).
+WEIGHT_DECAY = 1e-3
 #: Augmented copies per minute of modelled flight (each with one fault at a random onset).
 COPIES_PER_MINUTE = 20
 #: The least scale of each feature kind (m, rad): what float32 telemetry resolves, not a vehicle's spread
@@ -174,7 +179,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     held = np.isin(part_of, val_parts)
     split = {"train": np.flatnonzero(~held), "validation": np.flatnonzero(held)}
     report = fit_classifier(ident.model, rows, seed=seed, hidden=hidden, progress=say, split=split, floor=SCALE_FLOOR,
-                            features=features)
+                            features=features, weight_decay=WEIGHT_DECAY)
     bundle = report.bundle
     bundle.profile = profile
     held_healthy = np.concatenate([x for h, v in zip(healthy, side, strict=True) if v for x in h])

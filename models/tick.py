@@ -1,7 +1,7 @@
 """The value that flows from the telemetry aligner into the detector: one model tick.
 
 A tick is timed by ATTITUDE's time_boot_ms and carries the latest altitude, control inputs and
-IMU held to that instant. Channel orders follow quadfdi.sim.plant: outputs (z, roll, pitch, yaw),
+IMU held to that instant (and the latest compass reading, with its age). Channel orders follow quadfdi.sim.plant: outputs (z, roll, pitch, yaw),
 inputs (u_z, u_phi, u_theta, u_psi).
 """
 

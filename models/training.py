@@ -149,11 +149,13 @@ def training_specs(seed: int, n_fault: int, n_free: int, randomise: float) -> li
 def fit_classifier(hw: HammersteinWiener, rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]], *, seed: int,
                    baseline: bool = False, hidden: int = 16, progress: Progress | None = None,
                    split: dict[str, np.ndarray] | None = None, floor: dict[str, float] | None = None,
-                   features: tuple[str, ...] | None = None, patience: int | None = None) -> TrainReport:
+                   features: tuple[str, ...] | None = None, patience: int | None = None,
+                   weight_decay: float = 1e-4) -> TrainReport:
     """Split the flights' rows (by default 70/15/15 by flight; `split`: the row sets of "train", "validation"
     and any other named part), scale (each feature by its healthy spread on the training part, at least
     its kind's `floor`, by default SCALE_FLOOR), train the MLP on `features` (by default DEFAULT_FEATURES) and
-    measure tick accuracy; `patience`: stop after that many iterations without a better validation loss."""
+    measure tick accuracy; `patience`: stop after that many iterations without a better validation loss;
+    `weight_decay`: the L2 penalty on the MLP's weights."""
     say = progress or (lambda _msg: None)
     start = time.perf_counter()
     if split is None:
@@ -186,7 +188,8 @@ def fit_classifier(hw: HammersteinWiener, rows: list[tuple[np.ndarray, np.ndarra
             say(f"  iteration {it}: loss {loss:.4f}" + (f", validation {val:.4f}" if val is not None else ""))
 
     bundle.mlp.fit(bundle.scale(x_tr)[keep_tr], y_tr[keep_tr], X_val=bundle.scale(x_va)[keep_va],
-                   y_val=y_va[keep_va], seed=seed, optimizer="lbfgs", epochs=300, progress=report, patience=patience)
+                   y_val=y_va[keep_va], seed=seed, optimizer="lbfgs", epochs=300, progress=report, patience=patience,
+                   weight_decay=weight_decay)
     accuracy = {}
     for name, idx in split.items():
         x, y, w = stack(idx)
