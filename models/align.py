@@ -2,8 +2,8 @@
 
 Each vehicle (MAVLink sysid) has its own state. ATTITUDE completes a tick, timed by its
 time_boot_ms; the latest altitude, control inputs and specific force are held to it, and the latest
-compass reading with its age (a compass is often read slower than its message is sent: a reading is
-new when it differs from the last, and is timed by the tick before it arrived). A held value
+compass reading and GPS altitude with their ages (a compass is often read slower than its message is
+sent: a reading is new when it differs from the last; each is timed by the tick before it arrived). A held value
 is stale, and the tick carries NaN for it, once more than `stale_s` has passed since the first tick
 it was held to. Ages are thus measured on the vehicle's ATTITUDE clock, so the other messages' own
 timestamps (whose clocks and widths differ by autopilot and message) are never needed.
@@ -123,7 +123,8 @@ class _Held:
 class _Vehicle:
     """Per-sysid state."""
 
-    __slots__ = ("alt", "u", "accel", "imu_rank", "last_ms", "last_t", "yaw", "reset", "stats", "p0", "mag", "mag_t")
+    __slots__ = ("alt", "u", "accel", "imu_rank", "last_ms", "last_t", "yaw", "reset", "stats", "p0", "mag", "mag_t",
+                 "gps", "gps_us", "gps_t")
 
     def __init__(self) -> None:
         self.alt = _Held()
@@ -138,6 +139,9 @@ class _Vehicle:
         self.p0 = math.nan  # the ground reference of a barometric altitude: the first reading since boot
         self.mag: tuple[float, float, float] | None = None  # the latest compass reading unlike the one before
         self.mag_t = math.nan  # the tick time before it arrived (its age is measured on the ATTITUDE clock)
+        self.gps: float | None = None  # the latest GPS altitude of a 3D fix (m above mean sea level)
+        self.gps_us = -1  # its GPS_RAW_INT.time_usec: a repeat of it is no new reading
+        self.gps_t = math.nan  # the tick time before it arrived
 
     def reboot(self) -> None:
         """Start the vehicle afresh, keeping only what arrived since the last tick (the new boot's first sample)."""
@@ -149,6 +153,7 @@ class _Vehicle:
         self.reset = True
         self.p0 = math.nan
         self.mag, self.mag_t = None, math.nan
+        self.gps, self.gps_us, self.gps_t = None, -1, math.nan
         s = self.stats
         s.reboots += 1
         s.input_first_t = s.input_last_t = math.nan
@@ -182,6 +187,7 @@ class Aligner:
         for name in _IMU:
             handlers.setdefault(name, []).append(self._imu)
         handlers.setdefault(alt_type, []).append(altitude)
+        handlers.setdefault("GPS_RAW_INT", []).append(self._gps)
         if profile.estimator_resets:
             handlers["STATUSTEXT"] = [self._statustext]
         if profile.inputs is InputSource.ACTUATOR_CONTROL_TARGET:
@@ -260,6 +266,7 @@ class Aligner:
             reset,
             held,
             None if v.mag is None or not t - v.mag_t <= stale else np.array((*v.mag, t - v.mag_t)),
+            None if v.gps is None or not t - v.gps_t <= stale else np.array((v.gps, t - v.gps_t)),
         )
 
     @staticmethod
@@ -293,6 +300,18 @@ class Aligner:
         # last, timed by the tick before it (all zero: no compass; non-finite: corrupt, dropped)
         if mag != v.mag and mag != (0, 0, 0) and all(math.isfinite(x) for x in mag):
             v.mag, v.mag_t = mag, v.last_t
+
+    @staticmethod
+    def _gps(v: _Vehicle, m: Any) -> None:
+        """GPS_RAW_INT.alt (mm above mean sea level) of a 3D fix or better, an independent height; a reading is new
+        when its time_usec is."""
+        if m.fix_type < 3 or m.time_usec == v.gps_us:
+            return
+        alt = m.alt * 1e-3
+        if not -_MAX_ALT <= alt <= _MAX_ALT:
+            v.stats.invalid += 1
+            return
+        v.gps, v.gps_us, v.gps_t = alt, m.time_usec, v.last_t
 
     def _statustext(self, v: _Vehicle, m: Any) -> None:
         """The autopilot saying its estimator reset (the profile's estimator_resets): the next tick restarts

@@ -17,6 +17,7 @@ the vehicle does; the HW residual sees the reaction.
 
 Input disturbances (a step on one control input, as a lost propeller or a gust leaves) are added as
 healthy examples: the HW residual then moves while the kinematic ones do not, which is no sensor fault.
+So are GPS altitude steps where the flight has a GPS altitude: the GPS height residual then moves alone.
 
 A yaw fault on a vehicle whose logs carry a compass is, half the time, the compass's: its heading is turned by
 the whole offset and the estimate's yaw by a random share of it (an estimator fusing the compass takes part of
@@ -48,13 +49,14 @@ class Kind(StrEnum):
     SCALE = "scale"  # gain 1 + magnitude / typical value of the output's change
     INTERMITTENT = "intermittent"  # offset = magnitude in the first half of every period_s
     INPUT = "input"  # a control-input step (not a sensor fault: labelled healthy)
+    GPS = "gps"  # a GPS altitude step (no sensor the model names: labelled healthy), where the flight has one
 
 
 #: Magnitudes as multiples of the channel's healthy spread, per kind: (low, high), drawn log-uniform.
 #: DRIFT is per second, NOISE the added std.
 SIZE_RANGE = {Kind.ABRUPT: (2.0, 30.0), Kind.LAGGED: (2.0, 30.0), Kind.DRIFT: (0.2, 3.0), Kind.STUCK: (1.0, 1.0),
               Kind.NOISE: (1.0, 10.0), Kind.SCALE: (2.0, 30.0), Kind.INTERMITTENT: (2.0, 30.0),
-              Kind.INPUT: (0.5, 100.0)}
+              Kind.INPUT: (0.5, 100.0), Kind.GPS: (2.0, 30.0)}
 #: Ticks of the first SETTLE_S after onset, and ticks where the fault has moved the output by less than
 #: VISIBLE spreads, are not taught (weight 0): the classifier is not asked to guess.
 SETTLE_S, VISIBLE = 0.3, 1.5
@@ -62,6 +64,8 @@ SETTLE_S, VISIBLE = 0.3, 1.5
 STEP_VISIBLE_S = 6.0
 
 
+#: The disturbances that are no sensor fault of the model's outputs.
+HEALTHY_KINDS = (Kind.INPUT, Kind.GPS)
 #: The kinds whose fault is an offset step, sized in `Calibration.unit`.
 STEP_KINDS = (Kind.ABRUPT, Kind.INTERMITTENT)
 #: The kinds a compass fault may take (an offset of its heading that a share of reaches the yaw estimate).
@@ -106,18 +110,23 @@ class Injection:
 
     @property
     def label(self) -> int:
-        """The class index it teaches (CLASSES): the sensor, or healthy for an input disturbance."""
-        return 0 if self.kind is Kind.INPUT else CLASSES.index(OUTPUTS[self.output])
+        """The class index it teaches (CLASSES): the sensor, or healthy for an input or GPS disturbance."""
+        return 0 if self.kind in HEALTHY_KINDS else CLASSES.index(OUTPUTS[self.output])
 
 
 def draw(rng: np.random.Generator, flight: Flight, calibration: Calibration, kind: Kind | None = None,
          margin_s: float = 12.0) -> Injection:
     """A random fault of `kind` (any when None) on a random output at a random onset at least `margin_s`
     after the flight's start."""
-    kind = kind or Kind(rng.choice([k.value for k in Kind]))
+    gps = np.isfinite(flight.gps[:, 0]).mean() > 0.5 if flight.n else False
+    kind = kind or Kind(rng.choice([k.value for k in Kind if gps or k is not Kind.GPS]))
     t0, t1 = float(flight.t[0]), float(flight.t[-1])
     onset = rng.uniform(t0 + margin_s, max(t0 + margin_s, t1 - 5.0))
     output = int(rng.integers(0, 4))
+    if kind is Kind.GPS:  # sized as an altitude step would be
+        unit = calibration.unit(0, Kind.ABRUPT)
+        size = _log_uniform(rng, *SIZE_RANGE[kind]) * unit
+        return Injection(0, kind, onset, float(rng.choice([-1.0, 1.0])) * size, unit)
     if kind is Kind.INPUT:
         return Injection(output, kind, onset, float(rng.choice([-1.0, 1.0]) * _log_uniform(rng, *SIZE_RANGE[kind])))
     low, high = SIZE_RANGE[kind]
@@ -145,14 +154,18 @@ def inject(flight: Flight, fault: Injection, rng: np.random.Generator) -> Flight
     if fault.kind is Kind.INPUT:
         scale = np.nanmedian(np.abs(u[:, 0])) if j == 0 else np.nanstd(u[:, j])
         u[on, j] += fault.magnitude * (scale if np.isfinite(scale) and scale > 0 else 1.0)
-        return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset, flight.compass)
+        return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset, flight.compass, flight.gps)
+    if fault.kind is Kind.GPS:
+        gps = flight.gps.copy()
+        gps[on, 0] += fault.magnitude
+        return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset, flight.compass, gps)
     y[:, j] = _faulted(y[:, j], fault, since, rng)
     if fault.share == 1.0:
-        return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset, flight.compass)
+        return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset, flight.compass, flight.gps)
     delta = y[:, j] - flight.y[:, j]
     y[:, j] = flight.y[:, j] + fault.share * _lagged(delta, flight.t, fault.tau_s)
     compass = turn_compass(flight.compass, flight.y, delta)
-    return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset, compass)
+    return Flight(flight.t, y, flight.gyro, flight.accel, u, flight.reset, compass, flight.gps)
 
 
 def _faulted(col: np.ndarray, fault: Injection, since: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
@@ -216,7 +229,7 @@ def labels(flight: Flight, faulty: Flight, fault: Injection) -> tuple[np.ndarray
     since = flight.t - fault.onset_s
     on = since >= 0
     y[on] = fault.label
-    if fault.kind is Kind.INPUT:
+    if fault.kind in HEALTHY_KINDS:
         return y, w
     col = flight.y[:, fault.output]
     # a compass fault's effect is on its heading, which carries all of the offset

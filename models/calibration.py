@@ -120,7 +120,7 @@ class CalibrationWatch:
 #: (Gating each residual by its own percentile instead let more through: on the ArduPilot SITL logs it kept
 #: all four false alarms of the ungated model, this gate none.)
 EVIDENCE_PERCENTILE = 99.9
-_RESIDUAL_KINDS = ("hw", "gyro", "accel", "stepscan", "compass")
+_RESIDUAL_KINDS = ("hw", "gyro", "accel", "stepscan", "compass", "gps")
 
 
 def channel_columns(features: Sequence[str]) -> list[np.ndarray]:

@@ -16,7 +16,7 @@ import numpy as np
 
 from .tick import Tick
 
-_NAN4 = np.full(4, np.nan)
+_NAN4, _NAN2 = np.full(4, np.nan), np.full(2, np.nan)
 
 
 class SimulatedTelemetry(Protocol):
@@ -45,10 +45,13 @@ class Flight:
     u: np.ndarray  # (N, 4) u_z, u_phi, u_theta, u_psi interval means (NaN where none)
     reset: np.ndarray  # (N,) bool: model state restarts at this tick
     compass: np.ndarray | None = None  # (N, 4) compass reading and its age (Tick.compass); None: NaN, none sent
+    gps: np.ndarray | None = None  # (N, 2) GPS altitude and its age (Tick.gps); None: NaN, none sent
 
     def __post_init__(self) -> None:
         if self.compass is None:
             self.compass = np.full((self.t.size, 4), np.nan)
+        if self.gps is None:
+            self.gps = np.full((self.t.size, 2), np.nan)
 
     @property
     def n(self) -> int:
@@ -66,7 +69,7 @@ class Flight:
         if reset.size:
             reset[0] = True
         return Flight(self.t[start:stop], self.y[start:stop], self.gyro[start:stop], self.accel[start:stop],
-                      self.u[start:stop], reset, self.compass[start:stop])
+                      self.u[start:stop], reset, self.compass[start:stop], self.gps[start:stop])
 
     @classmethod
     def concat(cls, flights: list[Flight]) -> Flight:
@@ -75,7 +78,7 @@ class Flight:
             return cls.from_ticks([])
         parts = [f.slice(0, f.n) for f in flights]
         return cls(*(np.concatenate([getattr(f, name) for f in parts])
-                     for name in ("t", "y", "gyro", "accel", "u", "reset", "compass")))
+                     for name in ("t", "y", "gyro", "accel", "u", "reset", "compass", "gps")))
 
     @classmethod
     def from_log(cls, log: SimulatedTelemetry) -> Flight:
@@ -96,4 +99,5 @@ class Flight:
         return cls(np.array([k.t for k in ticks]), np.array([k.y for k in ticks]),
                    np.array([k.gyro for k in ticks]), np.array([k.accel for k in ticks]),
                    np.array([k.u for k in ticks]), np.array([k.reset for k in ticks]),
-                   np.array([_NAN4 if k.compass is None else k.compass for k in ticks]))
+                   np.array([_NAN4 if k.compass is None else k.compass for k in ticks]),
+                   np.array([_NAN2 if k.gps is None else k.gps for k in ticks]))

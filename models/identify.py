@@ -245,9 +245,9 @@ def decimate(flight: Flight, rate_hz: float) -> Flight:
     gyro and accelerometer over the ticks since then); a slower flight is unchanged."""
     if flight.n < 2 or flight.rate_hz < 1.1 * rate_hz:
         return flight
-    ticks = (Tick(0, float(t), y, g, a, u, bool(r), compass=c)
-             for t, y, g, a, u, r, c in zip(flight.t, flight.y, flight.gyro, flight.accel, flight.u, flight.reset,
-                                            flight.compass, strict=True))
+    ticks = (Tick(0, float(t), y, g, a, u, bool(r), compass=c, gps=h)
+             for t, y, g, a, u, r, c, h in zip(flight.t, flight.y, flight.gyro, flight.accel, flight.u, flight.reset,
+                                               flight.compass, flight.gps, strict=True))
     return Flight.from_ticks(decimated(ticks, 1.0 / rate_hz))
 
 
@@ -337,7 +337,7 @@ def _one_clock(flights: list[Flight]) -> list[Flight]:
         dt = float(np.median(ok)) if ok.size else 0.1
         steps[f.reset[1:]] = dt
         t = (end + dt if out else 0.0) + np.concatenate([[0.0], np.cumsum(steps)])
-        out.append(Flight(t, f.y, f.gyro, f.accel, f.u, f.reset, f.compass))
+        out.append(Flight(t, f.y, f.gyro, f.accel, f.u, f.reset, f.compass, f.gps))
         end = float(t[-1])
     return out
 

@@ -10,16 +10,18 @@
    evidence only where its output stands out of that (models.calibration).
 3. Augment: every modelled stretch of every log is featurised as it is (healthy) and in copies with one
    injected fault each (models.augment), the same kernels the live pipeline runs. Where the logs carry a
-   compass on most ticks, the compass features are used, with the vehicle's compass lag fitted first
-   (`fit_compass_lag`).
+   compass, or a GPS altitude, on most ticks, its features are used, with the vehicle's compass or GPS lag
+   fitted first (`fit_lag`).
 4. Train the MLP (models.training.fit_classifier) with the same split by whole logs as the
    identification: the validation logs' rows never train. All of its L-BFGS iterations run and the
    weights of the lowest validation loss are kept: that loss plateaus and bumps for tens of iterations
    (stopping 50 after the best stopped a slow airframe's training on such a bump, at its 27th iteration,
    with its altitude steps given p(z) 0.5; run on, its best came at the 241st, with p(z) 0.94).
-   The weights' L2 penalty is WEIGHT_DECAY: every augmented copy of a log shares its healthy background,
-   and with the simulator's 1e-4 the validation loss rose from its 25th iteration on (a few logs, learnt
-   by heart); with 1e-3 it stays at its lowest (ArduPilot SITL: 0.486 at the 25th against 0.465 at the 50th).
+   It is trained with each of WEIGHT_DECAYS (the L2 penalty on its weights) and the one of the lowest
+   validation loss is kept: every augmented copy of a log shares its healthy background, and a few logs
+   are learnt by heart with the simulator's 1e-4 (ArduPilot SITL: the validation loss rose from 0.486 at
+   the 25th iteration to 0.81 at the 300th; with 1e-3 it stays at 0.465-0.49), while 1e-3 blurs the small
+   altitude steps of a slow airframe (its z faults at 0.1 m isolated 38 % instead of 94 %).
 """
 
 from __future__ import annotations
@@ -43,10 +45,12 @@ from .residuals import (
     ANGLES,
     COMPASS_FEATURES,
     FEATURES,
+    GPS_FEATURES,
     GYRO_HORIZONS,
     ModelArrays,
     compass_offsets,
     flight_features,
+    height_offsets,
     history_needed,
 )
 from .thrust_gate import full_thrust
@@ -61,17 +65,17 @@ CALIBRATION_PERCENTILE = 99.0
 STEP_SPREAD_FEATURES = (ACCEL_HORIZONS[0].name("accel", "z"), *(GYRO_HORIZONS[0].name("gyro", o) for o in ANGLES))
 #: The compass residual whose healthy spread sizes the injected compass faults.
 COMPASS_SPREAD_FEATURE = COMPASS_FEATURES[1]
-#: The L2 penalty on the classifier's weights (the simulator's default training uses 1e-4).
-WEIGHT_DECAY = 1e-3
+#: The L2 penalties on the classifier's weights tried (the simulator's default training uses 1e-4).
+WEIGHT_DECAYS = (1e-4, 1e-3)
 #: Augmented copies per minute of modelled flight (each with one fault at a random onset).
 COPIES_PER_MINUTE = 20
 #: The least scale of each feature kind (m, rad): what float32 telemetry resolves, not a vehicle's spread
 #: (which sets the scale above it; the simulator's SCALE_FLOOR would hide a quiet vehicle's faults).
-SCALE_FLOOR = {"gyro": 1e-4, "accel": 1e-3, "hw": 1e-3, "stuck": 0.1, "compass": 1e-3}
-#: The compass features are used where at least this share of the modelled ticks carry a compass reading.
-COMPASS_SHARE = 0.9
-#: The compass lags tried (s): how long before its age says a reading was taken.
-COMPASS_LAGS = np.arange(0.0, 0.305, 0.01)
+SCALE_FLOOR = {"gyro": 1e-4, "accel": 1e-3, "hw": 1e-3, "stuck": 0.1, "compass": 1e-3, "gps": 1e-2}
+#: The compass (GPS) features are used where at least this share of the modelled ticks carry a reading.
+READING_SHARE = 0.9
+#: The compass and GPS lags tried (s): how long before its age says a reading was taken.
+COMPASS_LAGS, GPS_LAGS = np.arange(0.0, 0.305, 0.01), np.arange(0.0, 0.505, 0.02)
 
 
 @dataclass
@@ -109,17 +113,26 @@ def calibrate(features: list[np.ndarray], with_compass: bool = False) -> Calibra
                        spread((COMPASS_SPREAD_FEATURE,))[0] if with_compass else 0.0)
 
 
-def fit_compass_lag(arrays: ModelArrays, stretches: list[Flight]) -> float:
-    """The compass lag (COMPASS_LAGS) at which the healthy difference of yaw and compass heading changes least
-    from tick to tick (the 99th percentile of its change): a heading taken at the wrong time moves with every turn."""
+def fit_lag(offsets: Callable[[Flight, float], np.ndarray], stretches: list[Flight], lags: np.ndarray,
+            period: float = 0.0) -> float:
+    """The lag of `lags` at which a healthy offset (compass: yaw minus heading, wrapped to +-period/2; GPS: altitude
+    minus GPS altitude) changes least from tick to tick (the 99th percentile of its change): a reading compared at
+    the wrong time moves with every turn or climb."""
     def spread(lag: float) -> float:
         steps = []
         for s in stretches:
-            d = np.diff(compass_offsets(arrays, s, lag))
-            steps.append(np.abs((d[np.isfinite(d)] + np.pi) % (2 * np.pi) - np.pi))
+            d = np.diff(offsets(s, lag))
+            d = d[np.isfinite(d)]
+            steps.append(np.abs((d + 0.5 * period) % period - 0.5 * period if period else d))
         x = np.concatenate(steps)
         return float(np.percentile(x, 99.0)) if x.size else np.inf
-    return float(min(COMPASS_LAGS, key=spread))
+    return float(min(lags, key=spread))
+
+
+def _carries(stretches: list[Flight], name: str) -> bool:
+    """Whether READING_SHARE of the stretches' ticks carry a reading of `name` (compass, gps)."""
+    return sum(int(np.isfinite(getattr(s, name)[:, 0]).sum()) for s in stretches) >= READING_SHARE * sum(
+        s.n for s in stretches)
 
 
 def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfile, *, seed: int = 7,
@@ -145,13 +158,17 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
             p for p, v in zip(parts, side, strict=True) if v):
         raise DataError("too little flight under thrust on the training or the validation logs to train a classifier")
     estimation = [s for p, v in zip(parts, side, strict=True) if not v for s in p]
-    with_compass = sum(int(np.isfinite(s.compass[:, 0]).sum()) for s in estimation) \
-        >= COMPASS_SHARE * sum(s.n for s in estimation)
-    lag = fit_compass_lag(arrays, estimation) if with_compass else 0.0
-    features = FEATURES if with_compass else tuple(f for f in FEATURES if f not in COMPASS_FEATURES)
+    with_compass, with_gps = _carries(estimation, "compass"), _carries(estimation, "gps")
+    compass_lag = fit_lag(lambda f, x: compass_offsets(arrays, f, x), estimation, COMPASS_LAGS, 2 * np.pi) \
+        if with_compass else 0.0
+    gps_lag = fit_lag(lambda f, x: height_offsets(arrays, f, x), estimation, GPS_LAGS) if with_gps else 0.0
+    unused = (() if with_compass else COMPASS_FEATURES) + (() if with_gps else GPS_FEATURES)
+    features = tuple(f for f in FEATURES if f not in unused)
     if with_compass:
-        say(f"compass: on {COMPASS_SHARE:.0%} of the ticks or more, its lag {lag:.2f} s")
-    healthy = [[flight_features(arrays, s, lag) for s in p] for p in parts]
+        say(f"compass: on {READING_SHARE:.0%} of the ticks or more, its lag {compass_lag:.2f} s")
+    if with_gps:
+        say(f"GPS altitude: on {READING_SHARE:.0%} of the ticks or more, its lag {gps_lag:.2f} s")
+    healthy = [[flight_features(arrays, s, compass_lag, gps_lag) for s in p] for p in parts]
     training_healthy = [x for h, v in zip(healthy, side, strict=True) if not v for x in h]
     calibration = calibrate(training_healthy, with_compass)
     spreads = calibration.to_dict()
@@ -170,7 +187,8 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
             for _ in range(n_copies):
                 fault = draw(rng, s, calibration, margin_s=margin)
                 faulty = inject(s, fault, rng)
-                rows.append(training_rows(flight_features(arrays, faulty, lag), *labels(s, faulty, fault)))
+                features_of = flight_features(arrays, faulty, compass_lag, gps_lag)
+                rows.append(training_rows(features_of, *labels(s, faulty, fault)))
                 part_of.append(i)
         say(f"{names[i]}: {sum(len(r[1]) for r, p in zip(rows, part_of, strict=True) if p == i)} rows "
             f"({'validation' if side[i] else 'training'})")
@@ -178,8 +196,16 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     val_parts = [i for i, v in enumerate(side) if v]
     held = np.isin(part_of, val_parts)
     split = {"train": np.flatnonzero(~held), "validation": np.flatnonzero(held)}
-    report = fit_classifier(ident.model, rows, seed=seed, hidden=hidden, progress=say, split=split, floor=SCALE_FLOOR,
-                            features=features, weight_decay=WEIGHT_DECAY)
+    fits = {}
+    for decay in WEIGHT_DECAYS:
+        say(f"weight decay {decay:g}:")
+        fits[decay] = fit_classifier(ident.model, rows, seed=seed, hidden=hidden, progress=say, split=split,
+                                     floor=SCALE_FLOOR, features=features, weight_decay=decay)
+    losses = {d: min(v for _, _, v in r.bundle.mlp.history if v is not None) for d, r in fits.items()}
+    decay = min(losses, key=losses.get)
+    say("lowest validation loss by weight decay: " + ", ".join(f"{d:g} {v:.4f}" for d, v in losses.items())
+        + f"; kept {decay:g}")
+    report = fits[decay]
     bundle = report.bundle
     bundle.profile = profile
     held_healthy = np.concatenate([x for h, v in zip(healthy, side, strict=True) if v for x in h])
@@ -193,6 +219,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
                          time.perf_counter() - start)
     bundle.info.update(kind="from logs", identify_residual_rms=ident.residual_rms,
                        calibration_median=healthy_medians(training_healthy, arrays.rate_hz),
-                       evidence_gate=list(gates), compass_lag_s=round(lag, 3), **{
+                       evidence_gate=list(gates), compass_lag_s=round(compass_lag, 3), gps_lag_s=round(gps_lag, 3),
+                       weight_decay=decay, validation_loss={f"{d:g}": round(v, 4) for d, v in losses.items()}, **{
         k: v for k, v in out.to_dict().items() if k != "tick_accuracy"}, train_seconds=round(out.seconds, 1))
     return out

@@ -225,9 +225,10 @@ def _accumulate(pending: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None,
 def _interval_mean(pending: tuple[int, np.ndarray, np.ndarray, np.ndarray], tick: Tick) -> Tick:
     """The tick with the means over the model interval of the inputs, gyro and accelerometer: a
     50 Hz stream's samples are 20 ms means, the model's ticks 100 ms ones (NaN where any is missing); the
-    compass reading is the latest, with its age."""
+    compass reading and GPS altitude are the latest, with their ages."""
     n, u, gyro, accel = pending
-    return Tick(tick.sysid, tick.t, tick.y, gyro / n, accel / n, u / n, tick.reset, tick.held, tick.compass)
+    return Tick(tick.sysid, tick.t, tick.y, gyro / n, accel / n, u / n, tick.reset, tick.held, tick.compass,
+                tick.gps)
 
 
 @dataclass(frozen=True, slots=True)
@@ -326,8 +327,9 @@ class Pipeline:
         """A vehicle's residual generator. Without a classifier only the shortest-horizon HW residuals are
         used (a residuals-only model): they are defined once their own window is full (about 1.5 s
         rather than the 7 s every feature needs), so they start that much sooner after each start."""
+        info = self.bundle.info
         residuals = ResidualGenerator(self.model, self.bundle.features or BASE_FEATURES,
-                                      float(self.bundle.info.get("compass_lag_s", 0.0)))
+                                      float(info.get("compass_lag_s", 0.0)), float(info.get("gps_lag_s", 0.0)))
         if self.bundle.mlp is None:
             nfit, ahead, _, _ = HW_HORIZONS[0].samples(self.model.rate_hz)
             residuals.need = nfit + ahead + 2  # as history_needed counts the HW horizon's ticks
@@ -384,7 +386,8 @@ class Pipeline:
             imu = False
         if tick.reset or late or grounded or not state.type_applies:  # (another vehicle type or autopilot: never)
             state.decider.reset()
-            tick = Tick(tick.sysid, tick.t, tick.y, tick.gyro, tick.accel, tick.u, True, compass=tick.compass)
+            tick = Tick(tick.sysid, tick.t, tick.y, tick.gyro, tick.accel, tick.u, True, compass=tick.compass,
+                        gps=tick.gps)
         state.previous = tick
         if imu:
             raw = state.residuals.update(tick)

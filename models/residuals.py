@@ -30,6 +30,9 @@ Every residual compares a measured output with a prediction made from an indepen
   Their difference is a constant when healthy (declination, mounting); a window fit of it and the mean of
   the last M s against that, as for the kinematic windows. A faulty compass moves the heading at once and
   the estimate's yaw only in part (an estimator fusing it), so this sees what the yaw alone shows late.
+- GPS height (models from logs that carry a 3D fix): the altitude, taken back to the GPS reading's time, against
+  the GPS altitude; their difference is a constant when healthy (the barometer's reference), and windows of 3
+  and 8 s see a barometer that drifts away, which an estimator flying by it and the accelerometer do not.
 
 The same compiled kernels run over a whole flight (training, evaluation) and tick by tick over
 ring buffers (live): `flight_features` and `ResidualGenerator` give identical numbers.
@@ -82,7 +85,10 @@ GYRO_HORIZONS = (Horizon(0.5, 0.5, 0.3), Horizon(1.0, 1.5, 0.8), Horizon(1.0, 3.
 ACCEL_HORIZONS = (Horizon(3.0, 0.2, 0.2), Horizon(5.0, 1.0, 1.0), Horizon(5.0, 2.0, 1.5))
 #: Compass windows (their constant is the healthy difference of heading and yaw; the 8 s one sees slow ramps).
 COMPASS_HORIZONS = (Horizon(2.0, 0.5, 0.3), Horizon(2.0, 1.5, 0.8), Horizon(3.0, 3.0, 1.5), Horizon(2.0, 8.0, 2.0))
+#: GPS height windows (their constant: the altimeter's reference against mean sea level).
+GPS_HORIZONS = (Horizon(2.0, 3.0, 1.5), Horizon(2.0, 8.0, 2.0))
 N_HW, N_GYRO, N_ACCEL = len(HW_HORIZONS), len(GYRO_HORIZONS), len(ACCEL_HORIZONS)
+N_COMPASS = len(COMPASS_HORIZONS)
 NOISE_S, STUCK_S = 2.0, 1.0
 #: An interval whose acceleration may have moved the vehicle this much (m) more or less than its
 #: mean says is an impulsive one: the accelerometer windows fit a position step there (or, after
@@ -114,20 +120,23 @@ FEATURES: tuple[str, ...] = (
     *(f"stuck_{o}" for o in OUTPUTS),
     "tilt",
     *(h.name("compass", "yaw") for h in COMPASS_HORIZONS),
+    *(h.name("gps", "z") for h in GPS_HORIZONS),
 )
 N_FEATURES = len(FEATURES)
 #: The features that need more history than the others: a model without them keeps the shorter warm-up.
 LONG_FEATURES: tuple[str, ...] = tuple(GYRO_HORIZONS[-1].name("gyro", o) for o in ANGLES)
 #: The compass features: only a model whose training logs carry a compass uses them.
 COMPASS_FEATURES: tuple[str, ...] = tuple(h.name("compass", "yaw") for h in COMPASS_HORIZONS)
-#: Every feature but the long and the compass ones (the simulator's default model's inputs).
-BASE_FEATURES: tuple[str, ...] = tuple(f for f in FEATURES if f not in LONG_FEATURES + COMPASS_FEATURES)
+#: The GPS height features: only a model whose training logs carry a GPS altitude uses them.
+GPS_FEATURES: tuple[str, ...] = tuple(h.name("gps", "z") for h in GPS_HORIZONS)
+#: Every feature but the long, compass and GPS ones (the simulator's default model's inputs).
+BASE_FEATURES: tuple[str, ...] = tuple(f for f in FEATURES if f not in LONG_FEATURES + COMPASS_FEATURES + GPS_FEATURES)
 
 
 def _specs(rate_hz: float) -> np.ndarray:
-    """(n, 4) int array of (nfit, h, m, bias): HW horizons, then gyro, accel and compass horizons."""
-    return np.array([h.samples(rate_hz) for h in (*HW_HORIZONS, *GYRO_HORIZONS, *ACCEL_HORIZONS, *COMPASS_HORIZONS)],
-                    np.int64)
+    """(n, 4) int array of (nfit, h, m, bias): HW horizons, then gyro, accel, compass and GPS horizons."""
+    return np.array([h.samples(rate_hz) for h in (*HW_HORIZONS, *GYRO_HORIZONS, *ACCEL_HORIZONS, *COMPASS_HORIZONS,
+                                                  *GPS_HORIZONS)], np.int64)
 
 
 def feature_needs(rate_hz: float) -> np.ndarray:
@@ -138,7 +147,7 @@ def feature_needs(rate_hz: float) -> np.ndarray:
     per += [int(horizon[N_HW + i]) for i in range(N_GYRO) for _ in ANGLES]
     per += [int(horizon[N_HW + N_GYRO + i]) for i in range(N_ACCEL)]
     per += [_scan(rate_hz)[0] + 2] + [round(NOISE_S * rate_hz) + 2] * (3 * len(OUTPUTS) + 1)
-    per += [int(horizon[N_HW + N_GYRO + N_ACCEL + i]) for i in range(len(COMPASS_HORIZONS))]
+    per += [int(horizon[N_HW + N_GYRO + N_ACCEL + i]) for i in range(N_COMPASS + len(GPS_HORIZONS))]
     return np.array(per, np.int64)
 
 
@@ -290,10 +299,25 @@ def compass_offset(y, rate, c, lag):
 
 
 @kernel
-def compass_residual(dc, k, nfit, h, m):
-    """Mean over ticks k-m+1..k of the compass offset minus its mean over the fit window s..k-h (s = k-h-nfit),
-    each taken against the window's first reading (wrapped: the offset is small, its level is not); 0.0, no
-    evidence, where either has readings on fewer than half its ticks."""
+def height_offset(y, k, run, gps, lag, dt):
+    """The altitude at the GPS reading's time (its age gps[1] plus `lag` s before tick k, linear between ticks, within
+    the `run` ticks of clean history up to k) minus the GPS altitude gps[0]; NaN without a reading or that history."""
+    tau = gps[1] + lag
+    if not (math.isfinite(tau) and math.isfinite(gps[0])) or tau < 0.0:
+        return np.nan
+    back = tau / dt
+    i = int(back)
+    if i + 1 >= run:
+        return np.nan
+    frac = back - i
+    return (1.0 - frac) * y[k - i, 0] + frac * y[k - i - 1, 0] - gps[0]
+
+
+@kernel
+def offset_residual(dc, k, nfit, h, m, period):
+    """Mean over ticks k-m+1..k of an offset (compass, GPS height) minus its mean over the fit window s..k-h
+    (s = k-h-nfit), each taken against the window's first value (wrapped to +-period/2 where period > 0: the offset
+    is small, its level is not); 0.0, no evidence, where either has values on fewer than half its ticks."""
     s = k - h - nfit
     ref = np.nan
     fit, n_fit, recent, n_recent = 0.0, 0, 0.0, 0
@@ -302,7 +326,9 @@ def compass_residual(dc, k, nfit, h, m):
             continue
         if ref != ref:
             ref = dc[kk]
-        d = (dc[kk] - ref + math.pi) % (2.0 * math.pi) - math.pi
+        d = dc[kk] - ref
+        if period > 0.0:
+            d = (d + 0.5 * period) % period - 0.5 * period
         if kk <= k - h:
             fit += d
             n_fit += 1
@@ -470,7 +496,7 @@ def step_scan(y, up, k, n, jmin, dt, basis, e, scratch):
 
 
 @kernel
-def features_at(k, avail, y, x, v, rates, up, dc, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out):
+def features_at(k, avail, y, x, v, rates, up, dc, dg, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out):
     """All N_FEATURES at tick k from the histories (rows <= k), of which `avail` are clean; a window that
     reaches further back than that gives NaN (feature_needs)."""
     rows = 0
@@ -556,17 +582,20 @@ def features_at(k, avail, y, x, v, rates, up, dc, a, b, c, out_x, out_v, specs, 
     i += 1
     for hz in range(N_HW + N_GYRO + N_ACCEL, specs.shape[0]):
         nfit, h, m = specs[hz, 0], specs[hz, 1], specs[hz, 2]
-        out[i] = np.nan if nfit + h + 2 > avail else compass_residual(dc, k, nfit, h, m)
+        compass = hz < N_HW + N_GYRO + N_ACCEL + N_COMPASS
+        out[i] = np.nan if nfit + h + 2 > avail else \
+            offset_residual(dc if compass else dg, k, nfit, h, m, 2.0 * math.pi if compass else 0.0)
         i += 1
 
 
 @kernel
-def features_all(y, x, v, rates, up, dc, run, need, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck, out):
+def features_all(y, x, v, rates, up, dc, dg, run, need, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck,
+                 out):
     """features_at for every tick with at least `need` ticks of clean history; other rows stay NaN."""
     for k in range(y.shape[0]):
         if run[k] >= need:
-            features_at(k, run[k], y, x, v, rates, up, dc, a, b, c, out_x, out_v, specs, scan, dt, n_noise, n_stuck,
-                        out[k])
+            features_at(k, run[k], y, x, v, rates, up, dc, dg, a, b, c, out_x, out_v, specs, scan, dt, n_noise,
+                        n_stuck, out[k])
 
 
 @kernel
@@ -574,6 +603,13 @@ def compass_all(y, rates, compass, lag, out):
     """compass_offset at every tick."""
     for k in range(y.shape[0]):
         out[k] = compass_offset(y[k], rates[k], compass[k], lag)
+
+
+@kernel
+def height_all(y, run, gps, lag, dt, out):
+    """height_offset at every tick."""
+    for k in range(y.shape[0]):
+        out[k] = height_offset(y, k, run[k], gps[k], lag, dt)
 
 
 @kernel
@@ -588,7 +624,7 @@ def prepare_all(y, g, u, f, reset, dt, in_x, in_v, out_x, out_v, x, v, rates, up
 
 
 @kernel
-def stream_push(yb, gb, xb, vb, rb, ub, db, y, g, u, f, cm, lag, first, dt, in_x, in_v, out_x, out_v, scratch, w):
+def stream_push(yb, gb, xb, vb, rb, ub, db, hb, y, g, u, f, cm, lag, first, dt, in_x, in_v, out_x, out_v, scratch, w):
     """Append one tick to the history buffers (oldest row dropped) and prepare its row and compass offset;
     False (and nothing appended) when its outputs, gyro or inputs are not all finite."""
     for i in range(4):
@@ -606,6 +642,7 @@ def stream_push(yb, gb, xb, vb, rb, ub, db, y, g, u, f, cm, lag, first, dt, in_x
         rb[i] = rb[i + 1]
         ub[i] = ub[i + 1]
         db[i] = db[i + 1]
+        hb[i] = hb[i + 1]
     yb[last] = y
     gb[last] = g
     fc = np.empty(3)
@@ -615,6 +652,7 @@ def stream_push(yb, gb, xb, vb, rb, ub, db, y, g, u, f, cm, lag, first, dt, in_x
     ub[last] = prepare_row(yb[prev], yb[last], gb[prev], gb[last], u, fc, dt, in_x, in_v, out_x, out_v,
                            xb[last], vb[last], rb[last], scratch, w)
     db[last] = compass_offset(yb[last], rb[last], cm, lag)
+    hb[last] = np.nan  # (ResidualGenerator.update sets it: it needs the run of clean history)
     return True
 
 
@@ -675,14 +713,23 @@ def compass_offsets(model: ModelArrays, flight: Flight, compass_lag_s: float = 0
     return out
 
 
-def flight_features(model: ModelArrays, flight: Flight, compass_lag_s: float = 0.0) -> np.ndarray:
+def height_offsets(model: ModelArrays, flight: Flight, gps_lag_s: float = 0.0) -> np.ndarray:
+    """(N,) the altitude minus the GPS altitude per tick (m; NaN without a reading): height_offset."""
+    out = np.empty(flight.n)
+    height_all(flight.y, clean_run(flight), flight.gps, gps_lag_s, model.dt, out)
+    return out
+
+
+def flight_features(model: ModelArrays, flight: Flight, compass_lag_s: float = 0.0,
+                    gps_lag_s: float = 0.0) -> np.ndarray:
     """(N, N_FEATURES) raw features of a whole flight; NaN where a feature's history is too short (whole rows
     before history_needed)."""
     x, v, rates, up = _prepared(model, flight)
     dc = compass_offsets(model, flight, compass_lag_s, rates)
+    dg = height_offsets(model, flight, gps_lag_s)
     out = np.full((flight.n, N_FEATURES), np.nan)
     rate = model.rate_hz
-    features_all(flight.y, x, v, rates, up, dc, clean_run(flight), history_needed(rate), model.a, model.b, model.c,
+    features_all(flight.y, x, v, rates, up, dc, dg, clean_run(flight), history_needed(rate), model.a, model.b, model.c,
                  model.out_x, model.out_v, _specs(rate), np.array(_scan(rate), np.int64), model.dt,
                  round(NOISE_S * rate), round(STUCK_S * rate), out)
     return out
@@ -692,17 +739,18 @@ class ResidualGenerator:
     """Streaming features of one vehicle, tick by tick, over fixed-size history buffers."""
 
     def __init__(self, model: ModelArrays, features: tuple[str, ...] = BASE_FEATURES,
-                 compass_lag_s: float = 0.0) -> None:
+                 compass_lag_s: float = 0.0, gps_lag_s: float = 0.0) -> None:
         """History for every feature; `update` gives them once `features` (the classifier's) are all defined;
-        `compass_lag_s`: the vehicle's compass lag (models.log_training.fit_compass_lag)."""
+        `compass_lag_s`, `gps_lag_s`: the vehicle's compass and GPS lags (models.log_training.fit_lag)."""
         self.model = model
-        self.compass_lag_s = compass_lag_s
+        self.compass_lag_s, self.gps_lag_s = compass_lag_s, gps_lag_s
         rate = model.rate_hz
         self.need = history_needed(rate, features)
         size = history_needed(rate, FEATURES) + 2
         self._y, self._g = np.zeros((size, 4)), np.zeros((size, 3))
         self._x, self._v = np.zeros((size, N_REGRESSORS)), np.zeros((size, 4))
-        self._rates, self._up, self._dc = np.zeros((size, 3)), np.zeros(size), np.full(size, np.nan)
+        self._rates, self._up, self._dc, self._dg = np.zeros((size, 3)), np.zeros(size), np.full(size, np.nan), \
+            np.full(size, np.nan)
         self._scratch, self._w = np.empty(3), np.empty(N_REGRESSORS)
         self._specs, self._noise, self._stuck = _specs(rate), round(NOISE_S * rate), round(STUCK_S * rate)
         self._scan = np.array(_scan(rate), np.int64)
@@ -712,17 +760,20 @@ class ResidualGenerator:
         """The raw feature vector at this tick, or None while there is not enough clean history."""
         m = self.model
         first = tick.reset or self.run == 0
-        if not stream_push(self._y, self._g, self._x, self._v, self._rates, self._up, self._dc, tick.y, tick.gyro,
-                           tick.u, tick.accel, _NO_COMPASS if tick.compass is None else tick.compass,
+        if not stream_push(self._y, self._g, self._x, self._v, self._rates, self._up, self._dc, self._dg, tick.y,
+                           tick.gyro, tick.u, tick.accel, _NO_COMPASS if tick.compass is None else tick.compass,
                            self.compass_lag_s, first, m.dt, m.in_x, m.in_v, m.out_x, m.out_v, self._scratch, self._w):
             self.run = 0
             return None
         self.run = 1 if first else self.run + 1
+        if tick.gps is not None:
+            self._dg[-1] = height_offset(self._y, self._y.shape[0] - 1, self.run, tick.gps, self.gps_lag_s, m.dt)
         if self.run < self.need:
             return None
         out = np.empty(N_FEATURES)
         features_at(self._y.shape[0] - 1, self.run, self._y, self._x, self._v, self._rates, self._up, self._dc,
-                    m.a, m.b, m.c, m.out_x, m.out_v, self._specs, self._scan, m.dt, self._noise, self._stuck, out)
+                    self._dg, m.a, m.b, m.c, m.out_x, m.out_v, self._specs, self._scan, m.dt, self._noise, self._stuck,
+                    out)
         return out
 
 

@@ -1,8 +1,9 @@
 """The value that flows from the telemetry aligner into the detector: one model tick.
 
 A tick is timed by ATTITUDE's time_boot_ms and carries the latest altitude, control inputs and
-IMU held to that instant (and the latest compass reading, with its age). Channel orders follow quadfdi.sim.plant: outputs (z, roll, pitch, yaw),
-inputs (u_z, u_phi, u_theta, u_psi).
+IMU held to that instant (and the latest compass reading and GPS altitude, with their ages).
+Channel orders follow quadfdi.sim.plant: outputs (z, roll, pitch, yaw), inputs (u_z, u_phi,
+u_theta, u_psi).
 """
 
 from __future__ import annotations
@@ -27,3 +28,6 @@ class Tick:
     #: (4,) the latest compass reading, body FRD (any unit: only its direction is used), and its age at this tick
     #: (s, on the ATTITUDE clock: since the tick before it arrived); None or NaN where the vehicle sends none.
     compass: np.ndarray | None = None
+    #: (2,) the latest GPS altitude (m above mean sea level, a 3D fix's) and its age at this tick (s, as the compass's);
+    #: None where the vehicle sends none.
+    gps: np.ndarray | None = None

@@ -51,3 +51,15 @@ def two_free_ports() -> int:
                     continue
                 return port
     raise RuntimeError("no two consecutive free UDP ports")
+
+
+@pytest.fixture(scope="session")
+def calm_model():
+    """A Hammerstein-Wiener model, quickly fitted on a calm simulated minute, packed for the residual kernels."""
+    from quadfdi.models.flight import Flight
+    from quadfdi.models.hammerstein_wiener import HammersteinWiener
+    from quadfdi.models.residuals import ModelArrays
+    from quadfdi.sim.run import simulate
+
+    calm = Flight.from_log(simulate(scenario(duration_s=60.0, reference={"kind": "paper"})))
+    return ModelArrays.of(HammersteinWiener(max_nfev=3).fit([calm]))

@@ -22,7 +22,7 @@ def _flight(seconds: float = 60.0, rate: float = 10.0) -> Flight:
     return Flight(t, y, np.zeros((n, 3)), np.tile([0.0, 0.0, -9.81], (n, 1)), np.tile([4.0, 0, 0, 0], (n, 1)), reset)
 
 
-@pytest.mark.parametrize("kind", list(Kind))
+@pytest.mark.parametrize("kind", [k for k in Kind if k is not Kind.GPS])  # (GPS: tests/test_gps_height.py)
 def test_each_kind_changes_only_its_channel_after_onset(kind: Kind) -> None:
     flight, rng = _flight(), np.random.default_rng(1)
     fault = Injection(1, kind, 30.0, 0.05, tau_s=2.0, period_s=4.0)
@@ -76,7 +76,8 @@ def test_draws_are_sized_by_the_calibration_and_deterministic() -> None:
             assert 2.0 * f.unit <= abs(f.magnitude) <= 30.0 * f.unit
         elif f.kind in (Kind.DRIFT, Kind.LAGGED, Kind.SCALE):
             assert f.unit == CAL.spread[f.output]
-    assert {draw(rng, flight, CAL).kind for _ in range(300)} == set(Kind)
+    # every kind is drawn but the GPS step, which only a flight with a GPS altitude gets (tests/test_gps_height.py)
+    assert {draw(rng, flight, CAL).kind for _ in range(300)} == set(Kind) - {Kind.GPS}
 
 
 def test_an_offset_step_is_sized_in_the_smaller_spread() -> None:

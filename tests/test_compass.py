@@ -12,12 +12,10 @@ from conftest import scenario
 from quadfdi.models.align import Aligner
 from quadfdi.models.augment import Injection, Kind, inject, turn_compass
 from quadfdi.models.flight import Flight
-from quadfdi.models.hammerstein_wiener import HammersteinWiener
-from quadfdi.models.log_training import fit_compass_lag
+from quadfdi.models.log_training import COMPASS_LAGS, fit_lag
 from quadfdi.models.residuals import (
     COMPASS_FEATURES,
     FEATURES,
-    ModelArrays,
     ResidualGenerator,
     compass_offset,
     compass_offsets,
@@ -42,12 +40,6 @@ def body_field(y: np.ndarray) -> np.ndarray:
         rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
         out[k] = (rz @ ry @ rx).T @ EARTH
     return out
-
-
-@pytest.fixture(scope="module")
-def model() -> ModelArrays:
-    calm = Flight.from_log(simulate(scenario(duration_s=60.0, reference={"kind": "paper"})))
-    return ModelArrays.of(HammersteinWiener(max_nfev=3).fit([calm]))
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +106,7 @@ def test_the_aligner_carries_the_latest_new_reading_with_its_age() -> None:
     assert ticks[21].compass is not None and ticks[29].compass is None
 
 
-def test_a_compass_fault_turns_its_heading_by_all_and_the_yaw_by_its_share(model, turning) -> None:
+def test_a_compass_fault_turns_its_heading_by_all_and_the_yaw_by_its_share(calm_model, turning) -> None:
     fault = Injection(3, Kind.ABRUPT, onset_s=20.0, magnitude=0.2, share=0.3, tau_s=2.0)
     faulty = inject(turning, fault, np.random.default_rng(0))
     on = turning.t >= 20.0
@@ -122,7 +114,7 @@ def test_a_compass_fault_turns_its_heading_by_all_and_the_yaw_by_its_share(model
     # (the lag runs from the tick before the onset: it holds the step over the onset's own interval)
     share = 0.06 * (1.0 - np.exp(-(turning.t[on] - turning.t[~on][-1]) / 2.0))
     assert np.allclose(faulty.y[on, 3] - turning.y[on, 3], share) and np.array_equal(faulty.y[~on], turning.y[~on])
-    moved = _wrap(compass_offsets(model, faulty) - compass_offsets(model, turning))
+    moved = _wrap(compass_offsets(calm_model, faulty) - compass_offsets(calm_model, turning))
     assert np.allclose(moved[on], share - 0.2, atol=1e-9) and np.allclose(moved[~on], 0.0, atol=1e-12)
     assert np.allclose(np.linalg.norm(faulty.compass[:, :3], axis=1), np.linalg.norm(turning.compass[:, :3], axis=1))
 
@@ -131,24 +123,25 @@ def test_turning_the_compass_by_zero_changes_nothing(turning) -> None:
     assert np.allclose(turn_compass(turning.compass, turning.y, np.zeros(turning.n)), turning.compass, atol=1e-12)
 
 
-def test_the_vehicles_compass_lag_is_found(model, turning) -> None:
-    assert fit_compass_lag(model, [turning]) == pytest.approx(LAG, abs=0.011)
+def test_the_vehicles_compass_lag_is_found(calm_model, turning) -> None:
+    lag = fit_lag(lambda f, x: compass_offsets(calm_model, f, x), [turning], COMPASS_LAGS, 2 * np.pi)
+    assert lag == pytest.approx(LAG, abs=0.011)
 
 
-def test_the_compass_residual_shows_a_compass_step_and_stays_near_zero_before(model, turning) -> None:
+def test_the_compass_residual_shows_a_compass_step_and_stays_near_zero_before(calm_model, turning) -> None:
     faulty = inject(turning, Injection(3, Kind.ABRUPT, onset_s=25.0, magnitude=0.3, share=0.0),
                     np.random.default_rng(0))
     col = FEATURES.index(COMPASS_FEATURES[0])
-    healthy = flight_features(model, turning, LAG)[:, col]
-    after = flight_features(model, faulty, LAG)[:, col]
+    healthy = flight_features(calm_model, turning, LAG)[:, col]
+    after = flight_features(calm_model, faulty, LAG)[:, col]
     assert np.nanmax(np.abs(healthy)) < 0.01
     k = np.flatnonzero(turning.t >= 25.3)[0]
     assert after[k] == pytest.approx(-0.3, abs=0.01)
 
 
-def test_streaming_gives_the_batch_compass_features_exactly(model, turning) -> None:
-    batch = flight_features(model, turning, LAG)
-    gen = ResidualGenerator(model, FEATURES, LAG)
+def test_streaming_gives_the_batch_compass_features_exactly(calm_model, turning) -> None:
+    batch = flight_features(calm_model, turning, LAG)
+    gen = ResidualGenerator(calm_model, FEATURES, LAG)
     stream = []
     for k in range(turning.n):
         out = gen.update(Tick(1, turning.t[k], turning.y[k], turning.gyro[k], turning.accel[k], turning.u[k],

@@ -13,7 +13,7 @@ from quadfdi.core.profile import Autopilot
 from quadfdi.daemon.cli import main
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.calibration import CALIBRATION_FEATURES
-from quadfdi.models.residuals import COMPASS_FEATURES, FEATURES
+from quadfdi.models.residuals import COMPASS_FEATURES, FEATURES, GPS_FEATURES
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import QUICK_REFERENCES
 from quadfdi.sim.stream import write_tlog
@@ -43,13 +43,16 @@ def test_a_model_from_healthy_logs_is_calibrated_to_them_and_replays(healthy_log
     assert summary["split"] == {"estimation": [str(p) for p in healthy_logs[:2]], "validation": [str(healthy_logs[2])]}
     assert summary["tick_accuracy"]["validation"] > 0.5
     bundle = Bundle.load(out)
-    # the simulator sends no compass: a model of its logs has every feature but the compass ones
-    assert bundle.features == tuple(f for f in FEATURES if f not in COMPASS_FEATURES)
+    # the simulator sends no compass and no GPS: a model of its logs has every feature but theirs
+    assert bundle.features == tuple(f for f in FEATURES if f not in COMPASS_FEATURES + GPS_FEATURES)
     assert bundle.profile.autopilot is Autopilot.QUADFDI and manifest_lag(out) == 0.0
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["kind"] == "from logs"
     assert set(manifest["calibration_median"]) == set(CALIBRATION_FEATURES)
     assert len(manifest["evidence_gate"]) == 4 and all(g > 0 for g in manifest["evidence_gate"])
+    # the classifier was fitted with each weight decay, and the one of the lower validation loss kept
+    losses = manifest["validation_loss"]
+    assert len(losses) == 2 and f"{manifest['weight_decay']:g}" == min(losses, key=losses.get)
     replayed = CliRunner().invoke(main, ["replay", str(healthy_logs[2]), "--model", str(out), "--json",
                                          "--events", str(tmp_path / "events.jsonl")])
     assert replayed.exit_code == 0, replayed.output
