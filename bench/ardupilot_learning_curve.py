@@ -5,7 +5,7 @@ Models are trained on the first 1, 2, 4 and 8 of h01-h08 (about 5, 10, 20 and 35
 each is scored with `evaluate --logs` on the 32 fault flights and the two healthy flights left out (h09, h10):
 isolation of the z/roll/pitch/yaw faults above the noise floor (z: the barometer the profile reads, > 0.5 m;
 roll/pitch > 1 deg, yaw > 3 deg of estimate error), median delay, false alarms per fault-free hour, and the
-share of "other" faults called a sensor fault. Prints a table; takes about 20 minutes on two cores.
+share of "other" faults called a sensor fault. Prints a table; takes about 30 minutes (two classifier fits a model).
 
     python bench/ardupilot_learning_curve.py [--logs ../shared/sitl-logs] [--sizes 1,2,4,8]
 """
