@@ -106,7 +106,7 @@ def run_daemon(cfg: DaemonConfig, *, stop: threading.Event | None = None, out: T
                           on_monitoring=on_monitoring)
         resources.callback(_finish, stats, monitor, link, alerter, signer, notifier)
         streams = None if not cfg.request_streams else StreamRequester(wanted_streams(
-            detector.profile, bundle.hw.rate_hz), alerter.encoder)
+            detector.profile, bundle.hw.rate_hz, bundle.features), alerter.encoder)
         monitor.pipeline.warm_up()
         # everything loaded so far (numba, pymavlink, the model) lives as long as the daemon: keep it
         # out of the garbage collector's full passes, which otherwise stall the loop for ~0.1 s

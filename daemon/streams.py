@@ -34,6 +34,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quadfdi.core.profile import VehicleProfile
+from quadfdi.models.residuals import GPS_FEATURES
 
 ACK_TIMEOUT_S = 1.0
 MAX_TRIES = 3
@@ -53,16 +54,23 @@ SILENT_S = 3.0
 REBOOT_BACK_MS = 1000
 #: A stream that stops is asked for again at most this many times before it flows again.
 MAX_REASKS = 3
+#: The rate the GPS altitude is asked for where the model uses it (Hz; receivers give 5-10, ArduPilot's ground
+#: station streams 1-2).
+GPS_RATE_HZ = 5.0
 #: The messages that carry the autopilot's boot clock.
 _BOOT_CLOCKS = ("ATTITUDE", "SYSTEM_TIME")
 _RETRY_RESULTS = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_IN_PROGRESS)
 
 
-def wanted_streams(profile: VehicleProfile, rate_hz: float) -> dict[str, float]:
+def wanted_streams(profile: VehicleProfile, rate_hz: float, features: tuple[str, ...] = ()) -> dict[str, float]:
     """The messages the detector needs, at the model's tick rate (Hz): the ticks (ATTITUDE), and the
-    profile's control inputs, altitude and IMU."""
-    return dict.fromkeys(("ATTITUDE", profile.inputs_message, profile.altitude_message, profile.imu_message),
-                         float(rate_hz))
+    profile's control inputs, altitude and IMU (whose compass a model from logs may read); and GPS_RAW_INT
+    at GPS_RATE_HZ where the model's `features` compare the altitude with the GPS's."""
+    wanted = dict.fromkeys(("ATTITUDE", profile.inputs_message, profile.altitude_message, profile.imu_message),
+                           float(rate_hz))
+    if any(f in GPS_FEATURES for f in features):
+        wanted["GPS_RAW_INT"] = GPS_RATE_HZ
+    return wanted
 
 
 @dataclass(frozen=True)

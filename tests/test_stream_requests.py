@@ -18,7 +18,16 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from quadfdi.core.profile import AltitudeSource, ImuSource, InputSource, VehicleProfile
 from quadfdi.daemon.config import DaemonConfig
 from quadfdi.daemon.service import run_daemon
-from quadfdi.daemon.streams import ACK_TIMEOUT_S, MAX_TRIES, SILENT_S, WINDOW_S, StreamRequester, wanted_streams
+from quadfdi.daemon.streams import (
+    ACK_TIMEOUT_S,
+    GPS_RATE_HZ,
+    MAX_TRIES,
+    SILENT_S,
+    WINDOW_S,
+    StreamRequester,
+    wanted_streams,
+)
+from quadfdi.models.residuals import BASE_FEATURES, FEATURES
 
 ATTITUDE, SERVO, ALTITUDE, IMU = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
                                   mavlink.MAVLINK_MSG_ID_ALTITUDE, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
@@ -161,6 +170,13 @@ def test_wanted_streams_are_the_ticks_inputs_altitude_and_imu() -> None:
         "ATTITUDE": 20.0, "ACTUATOR_CONTROL_TARGET": 20.0, "HIGHRES_IMU": 20.0, "SCALED_IMU": 20.0}
     with pytest.raises(ValueError, match="NOT_A_MESSAGE"):
         StreamRequester({"NOT_A_MESSAGE": 10.0}, _encoder)
+
+
+def test_a_model_that_reads_the_gps_altitude_asks_for_it_too() -> None:
+    profile = VehicleProfile(altitude=AltitudeSource.HIGHRES_IMU)
+    assert "GPS_RAW_INT" not in wanted_streams(profile, 10.0, BASE_FEATURES)
+    assert wanted_streams(profile, 10.0, FEATURES) == {"ATTITUDE": 10.0, "ACTUATOR_CONTROL_TARGET": 10.0,
+                                                       "HIGHRES_IMU": 10.0, "GPS_RAW_INT": GPS_RATE_HZ}
 
 
 def test_streams_already_at_the_rate_are_left_alone() -> None:
