@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -386,8 +386,7 @@ class Pipeline:
             imu = False
         if tick.reset or late or grounded or not state.type_applies:  # (another vehicle type or autopilot: never)
             state.decider.reset()
-            tick = Tick(tick.sysid, tick.t, tick.y, tick.gyro, tick.accel, tick.u, True, compass=tick.compass,
-                        gps=tick.gps)
+            tick = replace(tick, reset=True, held=False)
         state.previous = tick
         if imu:
             raw = state.residuals.update(tick)

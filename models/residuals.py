@@ -107,7 +107,7 @@ COLUMNS_ARR = np.asarray(COLUMNS, np.int64)
 #: into extrapolation.
 LOG_FLOOR = 1e-4
 ANGLES = OUTPUTS[1:]
-_NO_COMPASS = np.full(4, np.nan)
+_NO_COMPASS, _NO_GPS = np.full(4, np.nan), np.full(2, np.nan)
 
 #: Feature names in order; the first four are the residuals at the shortest HW horizon.
 FEATURES: tuple[str, ...] = (
@@ -624,9 +624,11 @@ def prepare_all(y, g, u, f, reset, dt, in_x, in_v, out_x, out_v, x, v, rates, up
 
 
 @kernel
-def stream_push(yb, gb, xb, vb, rb, ub, db, hb, y, g, u, f, cm, lag, first, dt, in_x, in_v, out_x, out_v, scratch, w):
-    """Append one tick to the history buffers (oldest row dropped) and prepare its row and compass offset;
-    False (and nothing appended) when its outputs, gyro or inputs are not all finite."""
+def stream_push(yb, gb, xb, vb, rb, ub, db, hb, y, g, u, f, cm, lag, gp, gps_lag, run, first, dt, in_x, in_v, out_x,
+                out_v, scratch, w):
+    """Append one tick to the history buffers (oldest row dropped) and prepare its row, compass offset and GPS height
+    offset (`run`: the ticks of clean history it ends); False (and nothing appended) when its outputs, gyro or
+    inputs are not all finite."""
     for i in range(4):
         if not (math.isfinite(y[i]) and math.isfinite(u[i])):
             return False
@@ -652,7 +654,7 @@ def stream_push(yb, gb, xb, vb, rb, ub, db, hb, y, g, u, f, cm, lag, first, dt, 
     ub[last] = prepare_row(yb[prev], yb[last], gb[prev], gb[last], u, fc, dt, in_x, in_v, out_x, out_v,
                            xb[last], vb[last], rb[last], scratch, w)
     db[last] = compass_offset(yb[last], rb[last], cm, lag)
-    hb[last] = np.nan  # (ResidualGenerator.update sets it: it needs the run of clean history)
+    hb[last] = height_offset(yb, last, run, gp, gps_lag, dt)
     return True
 
 
@@ -760,14 +762,14 @@ class ResidualGenerator:
         """The raw feature vector at this tick, or None while there is not enough clean history."""
         m = self.model
         first = tick.reset or self.run == 0
+        run = 1 if first else self.run + 1
         if not stream_push(self._y, self._g, self._x, self._v, self._rates, self._up, self._dc, self._dg, tick.y,
                            tick.gyro, tick.u, tick.accel, _NO_COMPASS if tick.compass is None else tick.compass,
-                           self.compass_lag_s, first, m.dt, m.in_x, m.in_v, m.out_x, m.out_v, self._scratch, self._w):
+                           self.compass_lag_s, _NO_GPS if tick.gps is None else tick.gps, self.gps_lag_s, run, first,
+                           m.dt, m.in_x, m.in_v, m.out_x, m.out_v, self._scratch, self._w):
             self.run = 0
             return None
-        self.run = 1 if first else self.run + 1
-        if tick.gps is not None:
-            self._dg[-1] = height_offset(self._y, self._y.shape[0] - 1, self.run, tick.gps, self.gps_lag_s, m.dt)
+        self.run = run
         if self.run < self.need:
             return None
         out = np.empty(N_FEATURES)
