@@ -8,7 +8,7 @@ own: abrupt faults of every sensor, size (0.05-0.2) and sign, and fault-free fli
 Prints the suite's table (isolation by size, delay, false alarms per hour), once per `--suite-seed` (the
 same model on other draws of the suite: choose on one, report on another).
 
-    python bench/airframe_from_logs.py [--logs 8] [--per-cell 2] [--free-hours 2] [--suite-seed N ...]
+    python bench/airframe_from_logs.py [--logs 8] [--per-cell 2] [--free-hours 2] [--suite-seed N ...] [--save DIR]
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ def main() -> None:
     parser.add_argument("--free-hours", type=float, default=2.0)
     parser.add_argument("--suite-seed", type=int, action="append",
                         help=f"the held-out suite's seed, repeatable (default {SUITE_SEED})")
+    parser.add_argument("--save", type=Path, help="keep the trained model in this directory (replay, evaluate)")
     args = parser.parse_args()
     start = time.perf_counter()
     logs = []
@@ -55,8 +56,9 @@ def main() -> None:
     print(f"trained on {args.logs} x {LOG_S:g} s of healthy flight in {trained:.0f} s; "
           f"tick accuracy {report.train.accuracy}")
     with tempfile.TemporaryDirectory() as tmp:
-        report.train.bundle.save(Path(tmp) / "model")
-        detector = resolve(str(Path(tmp) / "model"))
+        folder = args.save or Path(tmp) / "model"
+        report.train.bundle.save(folder)
+        detector = resolve(str(folder))
         for seed in args.suite_seed or [SUITE_SEED]:
             begun = time.perf_counter()
             suite = [replace(s, scenario=_on_airframe(s.scenario)) for s in

@@ -71,6 +71,7 @@ class FlightResult:
     wrong_sensor_alarms: int
     false_alarms: int
     false_clears: int = 0
+    alarm_sensors: tuple[str, ...] = ()  # the sensor each false alarm named (fault-free flight; before onset)
 
 
 def suite_specs(suite: str) -> list[FlightSpec]:
@@ -105,7 +106,8 @@ def run_flight(detector: Detector, spec: FlightSpec) -> FlightResult:
             events.extend(pipeline.feed(msg).events)
     detections = [e for e in events if e.event is EventKind.FAULT_DETECTED]
     if spec.sensor is None:
-        return FlightResult(None, None, 0.0, 0.0, spec.scenario.duration_s, False, None, 0, len(detections))
+        return FlightResult(None, None, 0.0, 0.0, spec.scenario.duration_s, False, None, 0, len(detections),
+                            alarm_sensors=tuple(e.fault for e in detections))
     fault = next(f for f in spec.scenario.faults if f.sensor == spec.sensor)
     end = spec.scenario.duration_s if fault.end_s is None else fault.end_s
     false_clears = sum(e.event is EventKind.FAULT_CLEARED and e.fault == spec.sensor and spec.onset_s <= e.t < end
@@ -117,7 +119,7 @@ def run_flight(detector: Detector, spec: FlightSpec) -> FlightResult:
         isolated, delay = True, after[0].t - spec.onset_s
     wrong = sum(e.fault != spec.sensor for e in after)
     return FlightResult(spec.sensor, str(spec.kind), spec.size, spec.onset_s, spec.scenario.duration_s,
-                        isolated, delay, wrong, len(before), false_clears)
+                        isolated, delay, wrong, len(before), false_clears, tuple(e.fault for e in before))
 
 
 _DETECTOR: Detector | None = None
@@ -158,6 +160,8 @@ class EvaluationReport:
             "delay_s": {"median": round(float(np.median(delays)), 3) if delays.size else None,
                         "p90": round(float(np.percentile(delays, 90)), 3) if delays.size else None},
             "false_alarms_per_hour": round(sum(r.false_alarms for r in free) / hours, 3) if hours else None,
+            "false_alarms_by_sensor": {c: n for c in SENSORS
+                                       if (n := sum(r.alarm_sensors.count(c) for r in free))},
             "fault_free_hours": round(hours, 2),
             "fault_flights": len(faulty),
             "isolation_rate_by_sensor": {s: rate([r for r in faulty if r.sensor == s]) for s in SENSORS
@@ -188,12 +192,17 @@ class EvaluationReport:
         delay = s["delay_s"]
         lines += ["delay median / p90   " + ("no detections" if delay["median"] is None
                                              else f"{delay['median']} / {delay['p90']} s"),
-                  "false alarms / hour  " + ("no fault-free flights" if s["false_alarms_per_hour"] is None
-                                             else f"{s['false_alarms_per_hour']}"),
+                  "false alarms / hour  " + ("no fault-free flights" if s["false_alarms_per_hour"] is None else
+                                             f"{s['false_alarms_per_hour']}" + _named(s["false_alarms_by_sensor"])),
                   f"wrong-sensor alarms  {s['wrong_sensor_alarms']}, alarms before onset {s['alarms_before_onset']}",
                   f"false clears         {s['false_clears']} (a faulty sensor announced OK while its fault lasts)",
                   f"wall time            {s['seconds']} s"]
         return "\n".join(lines)
+
+
+def _named(by_sensor: dict[str, int]) -> str:
+    """` (z 2, roll 1)`: which sensors the false alarms named; empty without any."""
+    return " (" + ", ".join(f"{c} {n}" for c, n in by_sensor.items()) + ")" if by_sensor else ""
 
 
 def _pct(v: float | None) -> str:

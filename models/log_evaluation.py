@@ -19,7 +19,10 @@ Scoring, per flight:
 - an "other" flight (GPS glitch, motor loss, gust) counts as claimed a sensor fault when a detection
   comes in its fault window;
 - the headline isolation rate is also given over the flights whose measured error is above the class's
-  noise floor (NOISE_FLOORS, default the truth files' visibility thresholds).
+  noise floor (NOISE_FLOORS, default the truth files' visibility thresholds);
+- beside the delay from onset, the delay from the moment the error first reached the floor (the truth's
+  `first_exceeds_s` at the largest of its thresholds not above the floor, so never later than the floor):
+  a gyro bias of 0.7 deg/s takes 1.5 s to put 1 deg into the estimate, which no detector can see sooner.
 """
 
 from __future__ import annotations
@@ -107,6 +110,14 @@ class FlightTruth:
     unix_s: float  # the tlog timestamp of its first packet (s since 1970)
     measured: dict[str, float] = field(default_factory=dict)  # signal -> max |error - baseline| after onset
     visible: bool | None = None  # visible in the estimate (None: no such judgement, e.g. "other")
+    # signal -> {threshold: s after onset the error first exceeded it (None: never)}
+    first_exceeds: dict[str, dict[float, float | None]] = field(default_factory=dict)
+
+    def reached_s(self, floor: NoiseFloor) -> float | None:
+        """When (s after onset) the floor's signal first exceeded the largest recorded threshold at or under the
+        floor; None without one."""
+        marks = {t: v for t, v in self.first_exceeds.get(floor.signal, {}).items() if t <= floor.floor}
+        return None if not marks else marks[max(marks)]
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "truth file") -> FlightTruth:
@@ -131,7 +142,10 @@ class FlightTruth:
                            end_s=None if end is None else float(end["t_s"]),
                            measured={k: float(v["max_abs_minus_baseline"])
                                      for k, v in (fault.get("measured_error") or {}).items()},
-                           visible=effect.get("visible_in_estimate"))
+                           visible=effect.get("visible_in_estimate"),
+                           first_exceeds={k: {float(t): None if s is None else float(s)
+                                              for t, s in (v.get("first_exceeds_s") or {}).items()}
+                                          for k, v in (fault.get("measured_error") or {}).items()})
         except (KeyError, TypeError, ValueError) as exc:
             raise DataError(f"{where}: truth file lacks or has a bad {exc}") from None
 
@@ -244,6 +258,12 @@ class FlightScore:
     claimed: bool  # any detection in the fault window
     not_applicable: str | None  # why the model does not apply to the flight (then it is not scored)
     ardupilot: ArduPilotDetection | None
+    reached_s: float | None = None  # s after onset its error first reached the floor (FlightTruth.reached_s)
+
+    @property
+    def after_floor_s(self) -> float | None:
+        """The delay from the moment the error reached the floor (negative: found before it did)."""
+        return None if self.delay_s is None or self.reached_s is None else self.delay_s - self.reached_s
 
     @property
     def sensor_fault(self) -> bool:
@@ -288,17 +308,20 @@ def score_flight(truth: FlightTruth, detections: Sequence[Detection], ardupilot:
                        isolated, first.t_s - onset if isolated else None,
                        sum(d.sensor != truth.cls for d in window) if truth.cls in SENSORS else 0,
                        sum(d.t_s < onset for d in detections), max(0.0, onset - truth.takeoff_s), bool(window),
-                       not_applicable, ardupilot)
+                       not_applicable, ardupilot, None if floor is None else truth.reached_s(floor))
 
 
 def _rate(rows: Sequence[FlightScore]) -> float | None:
     return round(sum(r.isolated for r in rows) / len(rows), 4) if rows else None
 
 
-def _delays(rows: Sequence[FlightScore]) -> dict[str, float | None]:
+def _delays(rows: Sequence[FlightScore]) -> dict[str, Any]:
     delays = np.array([r.delay_s for r in rows if r.delay_s is not None])
+    after = np.array([r.after_floor_s for r in rows if r.after_floor_s is not None])
     return {"median": round(float(np.median(delays)), 3) if delays.size else None,
-            "max": round(float(delays.max()), 3) if delays.size else None}
+            "max": round(float(delays.max()), 3) if delays.size else None,
+            "after_floor": {"median": round(float(np.median(after)), 3) if after.size else None,
+                            "flights": int(after.size)}}
 
 
 def _isolation(rows: Sequence[FlightScore]) -> dict[str, Any]:
@@ -384,7 +407,8 @@ class LogEvaluationReport:
         lines += [f"model does not apply to flight {name}: {reason}" for name, reason in s["not_applicable"].items()]
         floors = ", ".join(f"{c} {f.text()}" for c, f in self.floors.items())
         lines.append(f"noise floor: {floors}")
-        lines.append(f"{'isolation':<22} {'all':>16}  {'above floor':>16}  delay median / max (above floor)")
+        lines.append(f"{'isolation':<22} {'all':>16}  {'above floor':>16}  delay median / max (above floor); "
+                     "median after the error reached the floor")
         groups = [("z/roll/pitch/yaw", s["isolation"]), *s["isolation_by_class"].items(),
                   *(("  " + k, v) for k, v in s["isolation_by_mapping"].items()),
                   *((f"  kind {k}", v) for k, v in s["isolation_by_kind"].items())]
@@ -420,14 +444,15 @@ class LogEvaluationReport:
         return "\n".join(out) + "\n"
 
     def _rows(self) -> list[list[str]]:
-        head = ["flight", "class", "mapping", "size", "onset s", "error (floor)", "ours", "ArduPilot",
+        head = ["flight", "class", "mapping", "size", "onset s", "error (floor)", "floor reached", "ours", "ArduPilot",
                 "visible in estimate"]
         rows = [head]
         for r in self.flights:
             floor = self.floors.get(r.cls or "")
             error = "-" if r.measured is None else f"{r.measured:.2f}" + (" (below)" if not r.above_floor else "")
+            reached = "-" if r.reached_s is None or not r.above_floor else f"+{r.reached_s:.1f} s"
             rows.append([r.name, r.cls or "healthy", r.mapping or "-", r.size,
-                         "-" if r.onset_s is None else f"{r.onset_s:.1f}", error if floor else "-", r.ours(),
+                         "-" if r.onset_s is None else f"{r.onset_s:.1f}", error if floor else "-", reached, r.ours(),
                          "-" if r.ardupilot is None else r.ardupilot.text(),
                          "-" if r.visible is None else ("yes" if r.visible else "no")])
         return rows
@@ -439,7 +464,9 @@ def _count(group: Mapping[str, Any]) -> str:
 
 def _delay(group: Mapping[str, Any]) -> str:
     d = group["delay_s"]
-    return "-" if d["median"] is None else f"{d['median']:.2f} / {d['max']:.2f} s"
+    after = d["after_floor"]["median"]
+    return "-" if d["median"] is None else f"{d['median']:.2f} / {d['max']:.2f} s" + (
+        "" if after is None else f"; {after:.2f} s")
 
 
 def _fa(figure: Mapping[str, Any]) -> str:

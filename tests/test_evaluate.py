@@ -24,15 +24,18 @@ def fault(sensor: str, size: float, isolated: bool, delay: float | None, wrong: 
 def test_summary_arithmetic_against_hand_computed_values():
     results = [fault("z", 0.05, False, None), fault("z", -0.05, True, 1.0), fault("roll", 0.1, True, 0.4),
                fault("yaw", -0.1, True, 0.5, wrong=1),
-               FlightResult(None, None, 0.0, 0.0, 3600.0, False, None, 0, 1),
+               FlightResult(None, None, 0.0, 0.0, 3600.0, False, None, 0, 1, alarm_sensors=("roll",)),
                FlightResult(None, None, 0.0, 0.0, 3600.0, False, None, 0, 0)]
-    s = EvaluationReport(results, 1.0).summary
+    report = EvaluationReport(results, 1.0)
+    s = report.summary
     assert s["flights"] == 6 and s["fault_flights"] == 4
     assert s["isolation_rate"] == 0.75
     assert s["isolation_rate_by_size"] == {"0.05": 0.5, "0.1": 1.0}
     assert s["delay_s"]["median"] == 0.5  # of 1.0, 0.4, 0.5
     assert s["delay_s"]["p90"] == pytest.approx(0.9)  # numpy's linear percentile of [0.4, 0.5, 1.0]
     assert s["false_alarms_per_hour"] == 0.5 and s["fault_free_hours"] == 2.0
+    assert s["false_alarms_by_sensor"] == {"roll": 1}
+    assert "false alarms / hour  0.5 (roll 1)" in report.table()
     assert s["wrong_sensor_alarms"] == 1 and s["isolation_rate_by_sensor"]["z"] == 0.5
 
 

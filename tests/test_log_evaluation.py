@@ -44,7 +44,7 @@ def run(*args: str):
 def truth(name: str, cls: str | None = None, onset: float = 100.0, end: float | None = None,
           takeoff: float = 40.0, touchdown: float = 160.0, log_s: float = 170.0, measured: dict | None = None,
           visible: bool | None = True, mapping: str = "m", boot_us: int = 0, unix_us: int = 1_700_000_000_000_000,
-          kind: str = "abrupt") -> dict:
+          kind: str = "abrupt", exceeds: dict | None = None) -> dict:
     """A minimal truth document of the SITL schema; times in t_s (s since the first packet)."""
     def ms(t_s: float) -> int:
         return round((t_s * 1e6 + boot_us) / 1000)
@@ -53,7 +53,8 @@ def truth(name: str, cls: str | None = None, onset: float = 100.0, end: float | 
         fault = {"class": cls, "kind": kind, "mapping": mapping, "size": {"value": 1.5, "unit": "m (uniform +-)"},
                  "onset": {"time_boot_ms": ms(onset), "t_s": onset},
                  "end": None if end is None else {"time_boot_ms": ms(end), "t_s": end},
-                 "measured_error": {k: {"max_abs_minus_baseline": v} for k, v in (measured or {}).items()},
+                 "measured_error": {k: {"max_abs_minus_baseline": v, "first_exceeds_s": (exceeds or {}).get(k)}
+                                    for k, v in (measured or {}).items()},
                  "effect": None if cls == "other" else {"visible_in_estimate": visible}}
     return {"schema": TRUTH_SCHEMA, "name": name,
             "tlog_info": {"first_packet_boot_us": boot_us, "first_packet_unix_us": unix_us, "duration_s": log_s},
@@ -126,6 +127,19 @@ def test_a_noise_floor_is_a_parameter_per_class() -> None:
             parse_floor(bad)
 
 
+def test_the_delay_is_also_measured_from_when_the_error_reached_the_floor() -> None:
+    # the truth records when the error first exceeded fixed thresholds; a floor between two of them takes the lower
+    t = flight(truth("f1", "yaw", onset=100.0, measured={"yaw_err_deg": 12.0},
+                     exceeds={"yaw_err_deg": {"2": 4.0, "5": 9.0, "10": None}}))
+    assert t.reached_s(NoiseFloor("yaw_err_deg", 3.0)) == 4.0 and t.reached_s(NoiseFloor("yaw_err_deg", 5.0)) == 9.0
+    assert t.reached_s(NoiseFloor("yaw_err_deg", 1.0)) is None and t.reached_s(NoiseFloor("other", 3.0)) is None
+    score = score_flight(t, [Detection("yaw", 106.5)])
+    assert (score.delay_s, score.reached_s, score.after_floor_s) == (6.5, 4.0, 2.5)
+    early = score_flight(t, [Detection("yaw", 101.0)])
+    assert early.after_floor_s == -3.0  # found before the estimate's error reached the floor
+    assert score_flight(t, [Detection("z", 101.0)]).after_floor_s is None
+
+
 def test_the_default_floors_are_the_truth_files_visibility_thresholds() -> None:
     assert {c: (f.signal, f.floor) for c, f in NOISE_FLOORS.items()} == {
         "z": ("alt_err_m", 0.5), "roll": ("roll_err_deg", 1.0), "pitch": ("pitch_err_deg", 1.0),
@@ -137,8 +151,8 @@ def test_the_default_floors_are_the_truth_files_visibility_thresholds() -> None:
 def _report() -> LogEvaluationReport:
     flights = [
         (truth("f1", "roll", onset=100, measured={"roll_err_deg": 2.0}, mapping="acc_trim"), [Detection("roll", 101)]),
-        (truth("f2", "roll", onset=100, measured={"roll_err_deg": 1.5}, mapping="gyro_bias", kind="drift"),
-         [Detection("roll", 104)]),
+        (truth("f2", "roll", onset=100, measured={"roll_err_deg": 1.5}, mapping="gyro_bias", kind="drift",
+               exceeds={"roll_err_deg": {"1": 2.5, "2": None}}), [Detection("roll", 104)]),
         (truth("f3", "roll", onset=100, measured={"roll_err_deg": 0.5}, mapping="gyro_bias", visible=False), []),
         (truth("f4", "z", onset=70, takeoff=40, measured={"alt_err_m": 4.0}), [Detection("yaw", 60),
                                                                                Detection("z", 72)]),
@@ -157,8 +171,11 @@ def test_the_summary_gives_the_suites_figures_over_the_flights_the_model_applies
     assert (s["flights"], s["scored"]) == (9, 8)
     assert s["not_applicable"] == {"h3": "autopilot ARDUPILOTMEGA: not this model's"}
     iso = s["isolation"]
-    assert (iso["flights"], iso["isolated"], iso["rate"], iso["delay_s"]) == (4, 3, 0.75, {"median": 2.0, "max": 4.0})
-    assert iso["above_floor"] == {"flights": 3, "isolated": 3, "rate": 1.0, "delay_s": {"median": 2.0, "max": 4.0}}
+    after = {"median": 1.5, "flights": 1}  # f2 found 4 s after onset, 1.5 s after its error reached 1 deg
+    assert (iso["flights"], iso["isolated"], iso["rate"], iso["delay_s"]) == (
+        4, 3, 0.75, {"median": 2.0, "max": 4.0, "after_floor": after})
+    assert iso["above_floor"] == {"flights": 3, "isolated": 3, "rate": 1.0,
+                                  "delay_s": {"median": 2.0, "max": 4.0, "after_floor": after}}
     assert s["isolation_by_class"]["roll"]["rate"] == round(2 / 3, 4)
     assert s["isolation_by_class"]["roll"]["above_floor"]["rate"] == 1.0
     assert list(s["isolation_by_mapping"]) == ["z/m", "roll/acc_trim", "roll/gyro_bias"]
@@ -186,7 +203,8 @@ def test_the_table_says_which_flights_the_model_does_not_apply_to_and_the_floor(
     assert "z +2.0 s; 1 before onset" in rows["f4"]
     md = report.markdown().splitlines()
     assert md[2].startswith("| flight | class |") and md[3].startswith("| --- |")
-    assert len(md) == 4 + 9 and md[4].startswith("| f1 | roll | acc_trim | 1.5 m | 100.0 | 2.00 | roll +1.0 s |")
+    assert len(md) == 4 + 9 and md[4].startswith("| f1 | roll | acc_trim | 1.5 m | 100.0 | 2.00 | - | roll +1.0 s |")
+    assert md[5].startswith("| f2 | roll | gyro_bias | 1.5 m | 100.0 | 1.50 | +2.5 s | roll +4.0 s |")
     rows = json.loads(report.to_json())["rows"]
     assert [r["name"] for r in rows] == ["f1", "f2", "f3", "f4", "f5", "f6", "h1", "h2", "h3"]
 
