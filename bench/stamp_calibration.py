@@ -25,7 +25,7 @@ import numpy as np
 
 from quadfdi.core.errors import QuadfdiError
 from quadfdi.models.bundle import Bundle
-from quadfdi.models.calibration import evidence_gates, healthy_medians
+from quadfdi.models.calibration import EVIDENCE_KINDS, evidence_gates, healthy_medians
 from quadfdi.models.errors import DataError, ModelFileError
 from quadfdi.models.residuals import ModelArrays
 from quadfdi.models.training import TICK_STRIDE, data_hash, featurise, training_specs
@@ -55,9 +55,11 @@ def stamp(folder: Path, only: str | None = None, verify: bool = False, say: Prog
     healthy = [x for x, _, _ in rows]  # every TICK_STRIDE-th tick of each fault-free flight (training_rows)
     stack = np.concatenate(healthy)
     facts = {"evidence_gate": list(evidence_gates(bundle.scale(stack), bundle.features)),
+             "evidence_kinds": list(EVIDENCE_KINDS),
              "calibration_median": healthy_medians(healthy, arrays.rate_hz / TICK_STRIDE)}
     if only is not None:
-        facts = {k: v for k, v in facts.items() if k == {"gate": "evidence_gate", "watch": "calibration_median"}[only]}
+        kept = {"gate": ("evidence_gate", "evidence_kinds"), "watch": ("calibration_median",)}[only]
+        facts = {k: v for k, v in facts.items() if k in kept}
     path = folder / "manifest.json"
     manifest = json.loads(path.read_text())
     manifest.update(facts)

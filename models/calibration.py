@@ -120,19 +120,35 @@ class CalibrationWatch:
 #: (Gating each residual by its own percentile instead let more through: on the ArduPilot SITL logs it kept
 #: all four false alarms of the ungated model, this gate none.)
 EVIDENCE_PERCENTILE = 99.9
-_RESIDUAL_KINDS = ("hw", "gyro", "accel", "stepscan", "compass", "gps")
+#: The residuals a gate takes: the kinematic ones (an output against another sensor: gyro, accelerometer, step
+#: scan, compass, GPS), which see a sensor's fault whatever the vehicle does. The HW residual alone moving is the
+#: vehicle or its model (a manoeuvre beyond the healthy logs, a gust, a lost propeller), no sensor: on the second
+#: airframe, both false alarms of suite seed 5200000 were yaw named in a hard yaw step with only the HW yaw
+#: residual beyond the gate. A model records the kinds its gates were computed on (`evidence_kinds`); one without
+#: the record was gated with the HW residual too (LEGACY_EVIDENCE_KINDS) and keeps that.
+EVIDENCE_KINDS = ("gyro", "accel", "stepscan", "compass", "gps")
+LEGACY_EVIDENCE_KINDS = ("hw", *EVIDENCE_KINDS)
 
 
-def channel_columns(features: Sequence[str]) -> list[np.ndarray]:
-    """Per output (z, roll, pitch, yaw), the positions in `features` of its residuals (HW, kinematic, step scan)."""
-    return [np.array([i for i, f in enumerate(features) if f.endswith(f"_{o}") and f.startswith(_RESIDUAL_KINDS)],
+def channel_columns(features: Sequence[str], kinds: Sequence[str] = EVIDENCE_KINDS) -> list[np.ndarray]:
+    """Per output (z, roll, pitch, yaw), the positions in `features` of its residuals of those kinds."""
+    return [np.array([i for i, f in enumerate(features) if f.endswith(f"_{o}") and f.startswith(tuple(kinds))],
                      np.int64) for o in OUTPUTS]
 
 
 def evidence_gates(scaled: np.ndarray, features: Sequence[str]) -> tuple[float, ...]:
-    """Per output, the EVIDENCE_PERCENTILE of the largest |scaled residual| of that output over healthy rows."""
+    """Per output, the EVIDENCE_PERCENTILE of the largest |scaled residual| (EVIDENCE_KINDS) of that output over
+    healthy rows."""
     return tuple(float(np.percentile(np.abs(scaled[:, cols]).max(axis=1), EVIDENCE_PERCENTILE)) if cols.size
                  else 0.0 for cols in channel_columns(features))
+
+
+def recorded_evidence_kinds(bundle: Bundle) -> tuple[str, ...]:
+    """The residual kinds the model's gates were computed on (LEGACY_EVIDENCE_KINDS where it recorded none)."""
+    kinds = bundle.info.get("evidence_kinds")
+    if isinstance(kinds, list) and kinds and all(isinstance(k, str) for k in kinds):
+        return tuple(kinds)
+    return LEGACY_EVIDENCE_KINDS
 
 
 def gate(proba: np.ndarray, scaled: np.ndarray, columns: list[np.ndarray], gates: Sequence[float]) -> np.ndarray:

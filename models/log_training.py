@@ -36,7 +36,7 @@ import numpy as np
 from quadfdi.core.profile import VehicleProfile
 
 from .augment import Calibration, draw, inject, labels
-from .calibration import CALIBRATION_FEATURES, evidence_gates, healthy_medians
+from .calibration import CALIBRATION_FEATURES, EVIDENCE_KINDS, evidence_gates, healthy_medians
 from .errors import DataError
 from .flight import Flight
 from .identify import RATE_HZ, decimate, identify_logs, modelled_stretches, split_half, validation_logs
@@ -219,7 +219,8 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
                          time.perf_counter() - start)
     bundle.info.update(kind="from logs", identify_residual_rms=ident.residual_rms,
                        calibration_median=healthy_medians(training_healthy, arrays.rate_hz),
-                       evidence_gate=list(gates), compass_lag_s=round(compass_lag, 3), gps_lag_s=round(gps_lag, 3),
+                       evidence_gate=list(gates), evidence_kinds=list(EVIDENCE_KINDS),
+                       compass_lag_s=round(compass_lag, 3), gps_lag_s=round(gps_lag, 3),
                        weight_decay=decay, validation_loss={f"{d:g}": round(v, 4) for d, v in losses.items()}, **{
         k: v for k, v in out.to_dict().items() if k != "tick_accuracy"}, train_seconds=round(out.seconds, 1))
     return out

@@ -28,7 +28,14 @@ from quadfdi.core.profile import Autopilot, VehicleProfile
 
 from .align import Aligner
 from .bundle import Bundle
-from .calibration import CalibrationWatch, channel_columns, gate, recorded_gates, recorded_medians
+from .calibration import (
+    CalibrationWatch,
+    channel_columns,
+    gate,
+    recorded_evidence_kinds,
+    recorded_gates,
+    recorded_medians,
+)
 from .decision import Decider, DecisionRule, Event
 from .residuals import BASE_FEATURES, FEATURES, HW_HORIZONS, ModelArrays, ResidualGenerator
 from .thrust_gate import ThrustGate, full_thrust
@@ -273,7 +280,7 @@ class Pipeline:
         #: The autopilots the model was made for (its profile's; a model without one: this project's simulator).
         self.autopilots = AUTOPILOTS[(bundle.profile or VehicleProfile()).autopilot]
         self._medians, self._gates = recorded_medians(bundle), recorded_gates(bundle)
-        self._columns = channel_columns(bundle.features)
+        self._columns = channel_columns(bundle.features, recorded_evidence_kinds(bundle))
         profile = self.aligner.profile
         self._gate = (full_thrust(profile), profile.airborne_thrust) if profile.airborne_thrust > 0 else None
 

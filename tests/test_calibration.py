@@ -10,12 +10,15 @@ from conftest import scenario
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.calibration import (
     CALIBRATION_FEATURES,
+    EVIDENCE_KINDS,
+    LEGACY_EVIDENCE_KINDS,
     MIN_S,
     CalibrationWatch,
     channel_columns,
     evidence_gates,
     gate,
     healthy_medians,
+    recorded_evidence_kinds,
     recorded_medians,
 )
 from quadfdi.models.flight import Flight
@@ -93,16 +96,31 @@ def test_a_vehicle_far_noisier_than_training_is_out_of_calibration_not_faulty() 
     assert not events
 
 
-def test_channel_columns_are_each_outputs_residuals() -> None:
+def test_channel_columns_are_each_outputs_kinematic_residuals() -> None:
     cols = channel_columns(FEATURES)
     names = [[FEATURES[i] for i in c] for c in cols]
-    assert "accel0.2_z" in names[0] and "stepscan_z" in names[0] and "hw0.3_z" in names[0]
+    assert "accel0.2_z" in names[0] and "stepscan_z" in names[0] and "gps3_z" in names[0]
+    assert "hw0.3_z" not in names[0]  # the HW residual alone is the vehicle or its model, not a sensor
     assert "noise_z" not in names[0] and "activity_z" not in names[0] and "gyro0.5_roll" not in names[0]
-    assert set(names[1]) == {f for f in FEATURES if f.endswith("_roll") and f.startswith(("hw", "gyro"))}
+    assert set(names[1]) == {f for f in FEATURES if f.endswith("_roll") and f.startswith("gyro")}
+    assert "compass0.5_yaw" in names[3]
+    legacy = [[FEATURES[i] for i in c] for c in channel_columns(FEATURES, LEGACY_EVIDENCE_KINDS)]
+    assert set(legacy[1]) == {f for f in FEATURES if f.endswith("_roll") and f.startswith(("hw", "gyro"))}
+
+
+def test_a_model_without_the_record_of_its_gates_kinds_keeps_the_hw_residual_in_them() -> None:
+    bundle = Bundle.load(None)
+    bundle.info["evidence_gate"] = [4.0, 7.0, 8.0, 17.0]
+    assert recorded_evidence_kinds(bundle) == LEGACY_EVIDENCE_KINDS
+    hw_roll = bundle.features.index("hw0.3_roll")
+    assert any(hw_roll in c for c in Pipeline(bundle)._columns)
+    bundle.info["evidence_kinds"] = list(EVIDENCE_KINDS)
+    assert recorded_evidence_kinds(bundle) == EVIDENCE_KINDS
+    assert not any(hw_roll in c for c in Pipeline(bundle)._columns)
 
 
 def test_a_class_whose_residuals_stay_in_the_noise_is_no_evidence() -> None:
-    features = ("hw0.3_z", "gyro0.5_roll", "gyro0.5_pitch", "gyro0.5_yaw")
+    features = ("accel0.2_z", "gyro0.5_roll", "gyro0.5_pitch", "gyro0.5_yaw")
     cols = channel_columns(features)
     rng = np.random.default_rng(3)
     healthy = rng.standard_normal((100_000, 4))

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from quadfdi.models.bundle import Bundle
-from quadfdi.models.calibration import CALIBRATION_FEATURES, recorded_gates, recorded_medians
+from quadfdi.models.calibration import CALIBRATION_FEATURES, EVIDENCE_KINDS, recorded_gates, recorded_medians
 from quadfdi.models.pipeline import Pipeline
 from quadfdi.models.training import train
 
@@ -46,6 +46,7 @@ def test_a_simulator_model_is_stamped_from_its_own_training_flights(tmp_path: Pa
     assert _stamp(watch_only, "--only", "watch").returncode == 0
     manifest = json.loads((watch_only / "manifest.json").read_text())
     assert manifest["calibration_median"] == stamped.info["calibration_median"] and "evidence_gate" not in manifest
+    assert "evidence_kinds" not in manifest and stamped.info["evidence_kinds"] == list(EVIDENCE_KINDS)
 
 
 def test_a_model_trained_elsewhere_is_refused(tmp_path: Path) -> None:

@@ -12,7 +12,7 @@ from conftest import scenario
 from quadfdi.core.profile import Autopilot
 from quadfdi.daemon.cli import main
 from quadfdi.models.bundle import Bundle
-from quadfdi.models.calibration import CALIBRATION_FEATURES
+from quadfdi.models.calibration import CALIBRATION_FEATURES, EVIDENCE_KINDS
 from quadfdi.models.residuals import COMPASS_FEATURES, FEATURES, GPS_FEATURES
 from quadfdi.sim.run import simulate
 from quadfdi.sim.scenario import QUICK_REFERENCES
@@ -50,6 +50,7 @@ def test_a_model_from_healthy_logs_is_calibrated_to_them_and_replays(healthy_log
     assert manifest["kind"] == "from logs"
     assert set(manifest["calibration_median"]) == set(CALIBRATION_FEATURES)
     assert len(manifest["evidence_gate"]) == 4 and all(g > 0 for g in manifest["evidence_gate"])
+    assert manifest["evidence_kinds"] == list(EVIDENCE_KINDS)  # the gates are over the kinematic residuals
     # the classifier was fitted with each weight decay, and the one of the lower validation loss kept
     losses = manifest["validation_loss"]
     assert len(losses) == 2 and f"{manifest['weight_decay']:g}" == min(losses, key=losses.get)
