@@ -1,7 +1,8 @@
 """Model-stage speed: per-tick streaming cost, and the wall time of identification and training.
 
 Rows (per tick, best of --repeat over a 600 s noisy, windy flight at 10 Hz, compiled first):
-    features      ResidualGenerator.update (HW + kinematic residuals, streaming)
+    features      the model's residual generator's update (HW + kinematic residuals, streaming; a lag-tolerant
+                  model's, models/imu_lag.py, runs one generator per IMU lag)
     MLP           Bundle.scale + MLP.predict_proba_one
     decider       Decider.update
     pipeline      Pipeline.feed for every decoded message of the tick (aligner included)
@@ -24,7 +25,7 @@ from quadfdi.models.decision import Decider
 from quadfdi.models.flight import Flight
 from quadfdi.models.identify import identify_sim_paper
 from quadfdi.models.pipeline import STEP_FEATURES, Pipeline
-from quadfdi.models.residuals import FEATURES, ResidualGenerator
+from quadfdi.models.residuals import FEATURES
 from quadfdi.models.tick import Tick
 from quadfdi.models.training import train
 from quadfdi.sim.run import simulate
@@ -55,12 +56,14 @@ def main() -> None:
     feats = []
 
     def features() -> None:
-        gen = ResidualGenerator(pipeline0.model)
+        gen = pipeline0.residual_generator()
         feats.clear()
         feats.extend(f for f in map(gen.update, ticks) if f is not None)
 
     features()
-    rows = [("features (HW + kinematic residuals)", per_tick(args.repeat, flight.n, features))]
+    name = "features (HW + kinematic residuals)" if bundle.imu_lags == (0.0,) else \
+        f"features (at {len(bundle.imu_lags)} IMU lags)"
+    rows = [(name, per_tick(args.repeat, flight.n, features))]
     scaled = [bundle.scale(f) for f in feats]
     rows.append(("MLP (scale + predict_proba_one)", per_tick(args.repeat, len(feats), lambda: [
         bundle.mlp.predict_proba_one(x) for x in scaled])))

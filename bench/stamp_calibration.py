@@ -44,14 +44,14 @@ def stamp(folder: Path, only: str | None = None, verify: bool = False, say: Prog
     specs = training_specs(info["training_seed"], n_fault, n_free, info.get("randomised_fraction", 0.0))
     arrays = ModelArrays.of(bundle.hw)
     if verify:
-        rows = featurise(arrays, specs, say)
+        rows = featurise(arrays, specs, say, imu_lags=bundle.imu_lags)
         own = [(x[:, bundle.index], y, w) for x, y, w in rows]
         if info["data_hash"] not in (data_hash(rows), data_hash(own)):
             raise DataError(f"{folder}: the training flights flown again are not the model's (data_hash differs)")
         say("data_hash matches: these are the model's training flights")
         rows = rows[n_fault:]
     else:
-        rows = featurise(arrays, specs[n_fault:], say)
+        rows = featurise(arrays, specs[n_fault:], say, imu_lags=bundle.imu_lags)
     healthy = [x for x, _, _ in rows]  # every TICK_STRIDE-th tick of each fault-free flight (training_rows)
     stack = np.concatenate(healthy)
     facts = {"evidence_gate": list(evidence_gates(bundle.scale(stack), bundle.features)),

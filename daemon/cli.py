@@ -397,6 +397,9 @@ def _writing_into(folder: Path) -> Iterator[None]:
                    "noise, wind, airframe, gyro and accelerometer model, delays); the rest fly the example's noise "
                    "and wind, scaled. 0 (the default): the training flights of the models before issue 12 and of "
                    "the committed default model.")
+@click.option("--lag-tolerant", is_flag=True,
+              help="Take each kinematic residual at the IMU lag (0-2.5 ticks) that explains it best, so that "
+                   "attitude and altitude that arrive a tick or two after the IMU are no fault.")
 @click.option("--baseline", is_flag=True,
               help="The paper's classifier: 4 inputs (the HW residuals at the shortest horizon), 10 tanh units.")
 @click.option("--paper", is_flag=True,
@@ -407,8 +410,8 @@ def _writing_into(folder: Path) -> Iterator[None]:
                    "instead of identifying one on calm simulated flights.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def train(logs: tuple[Path, ...], out_dir: Path, from_logs: bool, profile_path: Path | None, seed: int,
-          fault_flights: int, free_flights: int, randomise: float | None, baseline: bool, paper: bool,
-          hw_path: Path | None, as_json: bool) -> None:
+          fault_flights: int, free_flights: int, randomise: float | None, lag_tolerant: bool, baseline: bool,
+          paper: bool, hw_path: Path | None, as_json: bool) -> None:
     """Identify the HW model, fly seeded training flights, train the MLP classifier (L-BFGS; the
     paper's scaled conjugate gradient is not in torch) with a 70/15/15 split by flight, and write
     the model directory. With --from-logs, the same from a vehicle's own healthy logs (split by whole
@@ -425,9 +428,9 @@ def train(logs: tuple[Path, ...], out_dir: Path, from_logs: bool, profile_path: 
     if from_logs:
         if not logs:
             raise click.UsageError("--from-logs needs the healthy logs to train from")
-        if paper or baseline or hw_path is not None:
-            raise click.UsageError("--from-logs identifies and trains on the logs: --paper, --baseline and --hw "
-                                   "are for the simulator")
+        if paper or baseline or lag_tolerant or hw_path is not None:
+            raise click.UsageError("--from-logs identifies and trains on the logs: --paper, --baseline, "
+                                   "--lag-tolerant and --hw are for the simulator")
         _train_from_logs(logs, out_dir, profile_path, seed, as_json)
         return
     if logs or profile_path is not None:
@@ -437,6 +440,7 @@ def train(logs: tuple[Path, ...], out_dir: Path, from_logs: bool, profile_path: 
     from quadfdi.models.errors import ModelFileError
     from quadfdi.models.hammerstein_wiener import HammersteinWiener
     from quadfdi.models.identify import MODEL_FILE
+    from quadfdi.models.imu_lag import IMU_LAGS
     from quadfdi.models.training import train as run_training
     from quadfdi.models.training import train_paper
 
@@ -444,6 +448,9 @@ def train(logs: tuple[Path, ...], out_dir: Path, from_logs: bool, profile_path: 
     say = _progress("train")
     if paper and hw_path is not None:
         raise click.UsageError("--paper identifies its own model: give --paper or --hw, not both")
+    if paper and lag_tolerant:
+        raise click.UsageError("--paper reproduces the paper's dataset, which has no IMU: --lag-tolerant is for "
+                               "the product's classifier")
     hw = None
     if hw_path is not None:
         hw = HammersteinWiener.load(hw_path / MODEL_FILE if hw_path.is_dir() else hw_path)
@@ -462,7 +469,7 @@ def train(logs: tuple[Path, ...], out_dir: Path, from_logs: bool, profile_path: 
                    + ", ".join(f"{k} {100 * v:.1f} %" for k, v in report["accuracy"].items()))
         return
     result = run_training(seed=seed, n_fault=fault_flights, n_free=free_flights, baseline=baseline, progress=say,
-                          hw=hw, randomise=randomise)
+                          hw=hw, randomise=randomise, imu_lags=IMU_LAGS if lag_tolerant else (0.0,))
     with _writing_into(out_dir):
         result.bundle.save(out_dir)
     say(f"wrote {out_dir} in {result.seconds:.0f} s")
@@ -501,8 +508,8 @@ def _train_from_logs(data: tuple[Path, ...], out_dir: Path, profile_path: Path |
 
 @main.command()
 @click.option("--suite", metavar="NAME_OR_DIR",
-              help="Built-in seeded suite (heldout, heldout-fresh, heldout-imu, heldout-shift, heldout-kinds, long, "
-                   "quick) or a folder of scenario files.")
+              help="Built-in seeded suite (heldout, heldout-fresh, heldout-imu, heldout-shift, shift-dev, "
+                   "heldout-kinds, long, quick) or a folder of scenario files.")
 @click.option("--logs", "logs_dir", type=click.Path(exists=True, file_okay=False, path_type=Path),
               help="A folder of recorded flights instead: every *.tlog under it (recursively) with its truth file "
                    "NAME.truth.json beside it (schema quadfdi-sitl-truth/1).")

@@ -29,11 +29,12 @@ from .classifier import MLP
 from .decision import DecisionRule
 from .errors import ModelFileError
 from .hammerstein_wiener import HammersteinWiener
+from .imu_lag import check_lags
 from .residuals import FEATURES
 
 FORMAT = "quadfdi-model-1"
 #: The feature code a model was trained with: the classifier's inputs mean nothing with other code.
-FEATURE_SOURCES = ("regressors.py", "residuals.py", "pwl.py", "hammerstein_wiener.py")
+FEATURE_SOURCES = ("regressors.py", "residuals.py", "pwl.py", "hammerstein_wiener.py", "imu_lag.py")
 FILES = ("hw.npz", "mlp.npz", "norm.npz")
 PROFILE_FILE = "profile.json"
 #: The committed default model, used whenever no --model is given.
@@ -83,6 +84,11 @@ class Bundle:
                     "files": {name: _sha256(folder / name) for name in files}, **self.info}
         (folder / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
         return folder
+
+    @property
+    def imu_lags(self) -> tuple[float, ...]:
+        """The IMU lags (ticks) its kinematic residuals are taken at the best of (models.imu_lag); (0,): none."""
+        return tuple(float(v) for v in self.info.get("imu_lags", (0.0,)))
 
     @property
     def residuals_only(self) -> bool:
@@ -148,6 +154,10 @@ class Bundle:
             raise ModelFileError(f"{folder / 'mlp.npz'}: classifier takes {mlp.n_in} inputs, manifest lists "
                                  f"{len(features)} features")
         info = {k: v for k, v in manifest.items() if k not in ("format", "feature_code", "features", "rule", "files")}
+        try:
+            check_lags(info.get("imu_lags", (0.0,)))
+        except (TypeError, ValueError) as exc:
+            raise ModelFileError(f"{path}: imu_lags: {exc}") from None
         return cls(HammersteinWiener.load(folder / "hw.npz"), mlp, features, mean, std, rule, info, profile,
                    hashlib.sha256(text.encode()).hexdigest()[:16])
 

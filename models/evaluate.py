@@ -41,7 +41,8 @@ from .pool import flight_pool
 #: again from seeds nobody looked at during development; `heldout-imu` adds gyro and accelerometer
 #: noise (the example has none); `heldout-shift` draws every flight's noise per channel, IMU noise,
 #: wind, airframe, gyro and accelerometer model and delays independently (sim.domain), on seeds of
-#: its own that no choice was made on; `long` holds 30-minute flights at 10, 20 and 50 Hz whose
+#: its own that no choice was made on, and `shift-dev` draws the same on other seeds, for making those choices on;
+#: `long` holds 30-minute flights at 10, 20 and 50 Hz whose
 #: offset faults stay to the end.
 SUITES: dict[str, Callable[[], list[FlightSpec]]] = {
     "heldout": functools.partial(heldout_suite, (FaultKind.ABRUPT,), 7, 10.0, seed=HELDOUT_SEED),
@@ -49,6 +50,8 @@ SUITES: dict[str, Callable[[], list[FlightSpec]]] = {
     "heldout-imu": functools.partial(heldout_suite, (FaultKind.ABRUPT,), 7, 10.0, seed=HELDOUT_SEED + 700_000,
                                      imu_noise=True),
     "heldout-shift": functools.partial(heldout_suite, (FaultKind.ABRUPT,), 7, 10.0, seed=SHIFT_SEED, randomise=True),
+    "shift-dev": functools.partial(heldout_suite, (FaultKind.ABRUPT,), 7, 10.0, seed=SHIFT_SEED + 500_000,
+                                   randomise=True),
     "heldout-kinds": functools.partial(heldout_suite, (FaultKind.DRIFT, FaultKind.STUCK, FaultKind.NOISE,
                                                        FaultKind.SCALE), 2, 0.0, seed=HELDOUT_SEED),
     "long": long_suite,

@@ -11,7 +11,8 @@
 3. Augment: every modelled stretch of every log is featurised as it is (healthy) and in copies with one
    injected fault each (models.augment), the same kernels the live pipeline runs. Where the logs carry a
    compass, or a GPS altitude, on most ticks, its features are used, with the vehicle's compass or GPS lag
-   fitted first (`fit_lag`).
+   fitted first (`fit_lag`); so is the IMU's lag behind the attitude (models.imu_lag.fit_imu_lag: where it is not
+   0, every kinematic residual takes the rates that much late).
 4. Train the MLP (models.training.fit_classifier) with the same split by whole logs as the
    identification: the validation logs' rows never train. All of its L-BFGS iterations run and the
    weights of the lowest validation loss are kept: that loss plateaus and bumps for tens of iterations
@@ -40,6 +41,7 @@ from .calibration import CALIBRATION_FEATURES, EVIDENCE_KINDS, evidence_gates, h
 from .errors import DataError
 from .flight import Flight
 from .identify import RATE_HZ, decimate, identify_logs, modelled_stretches, split_half, validation_logs
+from .imu_lag import fit_imu_lag, lag_tolerant_features
 from .residuals import (
     ACCEL_HORIZONS,
     ANGLES,
@@ -49,7 +51,6 @@ from .residuals import (
     GYRO_HORIZONS,
     ModelArrays,
     compass_offsets,
-    flight_features,
     height_offsets,
     history_needed,
 )
@@ -162,13 +163,19 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
     compass_lag = fit_lag(lambda f, x: compass_offsets(arrays, f, x), estimation, COMPASS_LAGS, 2 * np.pi) \
         if with_compass else 0.0
     gps_lag = fit_lag(lambda f, x: height_offsets(arrays, f, x), estimation, GPS_LAGS) if with_gps else 0.0
+    imu_lags = (fit_imu_lag(estimation),)
     unused = (() if with_compass else COMPASS_FEATURES) + (() if with_gps else GPS_FEATURES)
     features = tuple(f for f in FEATURES if f not in unused)
     if with_compass:
         say(f"compass: on {READING_SHARE:.0%} of the ticks or more, its lag {compass_lag:.2f} s")
     if with_gps:
         say(f"GPS altitude: on {READING_SHARE:.0%} of the ticks or more, its lag {gps_lag:.2f} s")
-    healthy = [[flight_features(arrays, s, compass_lag, gps_lag) for s in p] for p in parts]
+    if imu_lags != (0.0,):
+        say(f"IMU: the attitude follows its rates {imu_lags[0]:g} ticks late; the kinematic residuals take them so")
+
+    def featurised(s: Flight) -> np.ndarray:
+        return lag_tolerant_features(arrays, s, imu_lags, compass_lag, gps_lag)
+    healthy = [[featurised(s) for s in p] for p in parts]
     training_healthy = [x for h, v in zip(healthy, side, strict=True) if not v for x in h]
     calibration = calibrate(training_healthy, with_compass)
     spreads = calibration.to_dict()
@@ -187,7 +194,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
             for _ in range(n_copies):
                 fault = draw(rng, s, calibration, margin_s=margin)
                 faulty = inject(s, fault, rng)
-                features_of = flight_features(arrays, faulty, compass_lag, gps_lag)
+                features_of = featurised(faulty)
                 rows.append(training_rows(features_of, *labels(s, faulty, fault)))
                 part_of.append(i)
         say(f"{names[i]}: {sum(len(r[1]) for r, p in zip(rows, part_of, strict=True) if p == i)} rows "
@@ -221,6 +228,7 @@ def train_from_logs(logs: list[tuple[str, list[Flight]]], profile: VehicleProfil
                        calibration_median=healthy_medians(training_healthy, arrays.rate_hz),
                        evidence_gate=list(gates), evidence_kinds=list(EVIDENCE_KINDS),
                        compass_lag_s=round(compass_lag, 3), gps_lag_s=round(gps_lag, 3),
+                       **({} if imu_lags == (0.0,) else {"imu_lags": list(imu_lags)}),
                        weight_decay=decay, validation_loss={f"{d:g}": round(v, 4) for d, v in losses.items()}, **{
         k: v for k, v in out.to_dict().items() if k != "tick_accuracy"}, train_seconds=round(out.seconds, 1))
     return out

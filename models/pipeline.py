@@ -37,6 +37,7 @@ from .calibration import (
     recorded_medians,
 )
 from .decision import Decider, DecisionRule, Event
+from .imu_lag import LagTolerantGenerator
 from .residuals import BASE_FEATURES, FEATURES, HW_HORIZONS, ModelArrays, ResidualGenerator
 from .thrust_gate import ThrustGate, full_thrust
 from .tick import Tick
@@ -124,7 +125,7 @@ class Tally(NamedTuple):
 class VehicleState:
     """One vehicle's detection state and what a summary or a ground station wants to show."""
 
-    residuals: ResidualGenerator
+    residuals: ResidualGenerator | LagTolerantGenerator
     decider: Decider
     first_t: float | None = None
     ticks: int = 0  # ticks taken at the model rate
@@ -325,18 +326,21 @@ class Pipeline:
         state = self.vehicles.get(sysid)
         if state is None:
             state = self.vehicles[sysid] = VehicleState(
-                self._residual_generator(), Decider(self.rule, sysid), model_autopilots=self.autopilots,
+                self.residual_generator(), Decider(self.rule, sysid), model_autopilots=self.autopilots,
                 gate=None if self._gate is None else ThrustGate(*self._gate),
                 calibration=None if self._medians is None else CalibrationWatch(self._medians, self.model.rate_hz))
         return state
 
-    def _residual_generator(self) -> ResidualGenerator:
-        """A vehicle's residual generator. Without a classifier only the shortest-horizon HW residuals are
+    def residual_generator(self) -> ResidualGenerator | LagTolerantGenerator:
+        """A vehicle's residual generator (a lag-tolerant model's runs one per IMU lag: models.imu_lag). Without a
+        classifier only the shortest-horizon HW residuals are
         used (a residuals-only model): they are defined once their own window is full (about 1.5 s
         rather than the 7 s every feature needs), so they start that much sooner after each start."""
         info = self.bundle.info
-        residuals = ResidualGenerator(self.model, self.bundle.features or BASE_FEATURES,
-                                      float(info.get("compass_lag_s", 0.0)), float(info.get("gps_lag_s", 0.0)))
+        features, lags = self.bundle.features or BASE_FEATURES, self.bundle.imu_lags
+        compass_lag, gps_lag = float(info.get("compass_lag_s", 0.0)), float(info.get("gps_lag_s", 0.0))
+        residuals = ResidualGenerator(self.model, features, compass_lag, gps_lag) if lags == (0.0,) else \
+            LagTolerantGenerator(self.model, features, lags, compass_lag, gps_lag)
         if self.bundle.mlp is None:
             nfit, ahead, _, _ = HW_HORIZONS[0].samples(self.model.rate_hz)
             residuals.need = nfit + ahead + 2  # as history_needed counts the HW horizon's ticks

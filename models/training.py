@@ -32,8 +32,9 @@ from .classifier import MLP
 from .dataset import FlightSpec, labels, training_suite
 from .flight import Flight
 from .hammerstein_wiener import HammersteinWiener, fit_percent
+from .imu_lag import check_lags, lag_tolerant_features
 from .pool import flight_pool
-from .residuals import ACCEL_HORIZONS, BASE_FEATURES, FEATURES, ModelArrays, flight_features
+from .residuals import ACCEL_HORIZONS, BASE_FEATURES, FEATURES, ModelArrays
 
 #: Classifier inputs of the product's default model and of the paper's baseline.
 DEFAULT_FEATURES = BASE_FEATURES
@@ -78,11 +79,11 @@ def identification_flights(seed: int) -> list[Flight]:
     return [Flight.from_log(simulate(s)) for s in scenarios]
 
 
-def _flight_rows(job: tuple[ModelArrays, FlightSpec]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    model, spec = job
+def _flight_rows(job: tuple[ModelArrays, FlightSpec, tuple[float, ...]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    model, spec, lags = job
     log = simulate(spec.scenario)
     flight = Flight.from_log(log)
-    feats = flight_features(model, flight)
+    feats = lag_tolerant_features(model, flight, lags)
     y, w = labels(spec, flight, log.y_true)
     if spec.sensor == "z":  # an altitude fault is not taught where no accelerometer residual sees it
         w[np.all(feats[:, _ACCEL] == 0.0, axis=1) & (np.abs(feats[:, _SCAN]) < SCAN_QUIET_T)] = 0.0
@@ -98,11 +99,12 @@ def training_rows(feats: np.ndarray, y: np.ndarray, w: np.ndarray, columns: list
     return feats[keep].astype(np.float32), y[keep], w[keep]
 
 
-def featurise(model: ModelArrays, specs: list[FlightSpec], progress: Progress | None = None,
-              workers: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Fly every spec and return its (features, labels, weights); parallel over `workers` processes."""
+def featurise(model: ModelArrays, specs: list[FlightSpec], progress: Progress | None = None, workers: int = 0,
+              imu_lags: tuple[float, ...] = (0.0,)) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Fly every spec and return its (features, labels, weights; the kinematic ones at the best of `imu_lags`,
+    models.imu_lag); parallel over `workers` processes."""
     out = []
-    jobs = [(model, s) for s in specs]
+    jobs = [(model, s, imu_lags) for s in specs]
     with flight_pool(workers) as pool:
         for i, rows in enumerate(pool.imap(_flight_rows, jobs, chunksize=4)):
             out.append(rows)
@@ -113,11 +115,12 @@ def featurise(model: ModelArrays, specs: list[FlightSpec], progress: Progress | 
 
 def train(*, seed: int = 7, n_fault: int = 960, n_free: int = 240, baseline: bool = False, hidden: int = 32,
           progress: Progress | None = None, workers: int = 0, hw: HammersteinWiener | None = None,
-          randomise: float | None = None) -> TrainReport:
+          randomise: float | None = None, imu_lags: tuple[float, ...] = (0.0,)) -> TrainReport:
     """The whole training run; deterministic for a seed. With `hw` (from `quadfdi identify`) the
     classifier is trained on that Hammerstein-Wiener model instead of one identified here;
     `randomise`: the fraction of training flights flown under randomised conditions (models.dataset.training_suite;
-    None: RANDOMISE)."""
+    None: RANDOMISE); `imu_lags`: the IMU lags (ticks) the kinematic residuals are taken at the best of
+    (models.imu_lag; (0,): none)."""
     randomise = RANDOMISE if randomise is None else randomise
     say = progress or (lambda _msg: None)
     start = time.perf_counter()
@@ -131,13 +134,16 @@ def train(*, seed: int = 7, n_fault: int = 960, n_free: int = 240, baseline: boo
     fits = {name: round(float(v), 2) for name, v in
             zip(("z", "roll", "pitch", "yaw"), fit_percent(ident[0].y, hw.predict(ident[0])), strict=True)}
     specs = training_specs(seed, n_fault, n_free, randomise)
-    rows = featurise(ModelArrays.of(hw), specs, say, workers)
+    imu_lags = check_lags(imu_lags)
+    rows = featurise(ModelArrays.of(hw), specs, say, workers, imu_lags)
     report = fit_classifier(hw, rows, seed=seed, baseline=baseline, hidden=hidden, progress=say)
     report.seconds = time.perf_counter() - start
     report.bundle.info.update(hw_model=hw_source, identification_fit_percent=fits,
                               train_seconds=round(report.seconds, 1),
                               flights={"fault": n_fault, "fault_free": n_free, **report.flights},
                               randomised_fraction=randomise)
+    if imu_lags != (0.0,):
+        report.bundle.info["imu_lags"] = list(imu_lags)
     return report
 
 

@@ -54,11 +54,18 @@ def test_heldout_shift_holds_every_abrupt_fault_and_ten_fault_free_hours_under_d
     assert fingerprint(specs) == fingerprint(suite_specs("heldout-shift"))
 
 
-def test_heldout_shift_seeds_are_its_own() -> None:
+@pytest.mark.parametrize("name", ["heldout-shift", "shift-dev"])
+def test_the_shifted_suites_seeds_are_their_own(name) -> None:
     seeds = {name: {s.scenario.seed for s in suite_specs(name)} for name in SUITES}
-    others = set().union(*(v for k, v in seeds.items() if k != "heldout-shift"))
+    others = set().union(*(v for k, v in seeds.items() if k != name))
     train = {s.scenario.seed for s in training_suite(960, 240, seed=7 * 1000 + 1_000_000)}
-    assert not seeds["heldout-shift"] & (others | train)
+    assert not seeds[name] & (others | train)
+
+
+def test_shift_dev_draws_the_conditions_of_heldout_shift_on_other_flights() -> None:
+    dev = suite_specs("shift-dev")
+    assert len([s for s in dev if s.sensor is not None]) == 224
+    assert_conditions_vary_per_flight(dev)
 
 
 def test_the_randomised_training_suite_draws_each_flights_conditions_and_keeps_its_faults() -> None:

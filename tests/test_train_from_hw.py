@@ -85,7 +85,7 @@ def test_a_residuals_only_model_starts_its_residuals_once_their_own_window_is_fu
 
     bundle = Bundle.load(identified, residuals_only=True)
     quick, full = Pipeline(bundle), Pipeline(bundle)
-    full._residual_generator = lambda: ResidualGenerator(full.model)  # every feature's warm-up
+    full.residual_generator = lambda: ResidualGenerator(full.model)  # every feature's warm-up
     parser = mavlink.MAVLink(None)
     got: dict[str, dict[float, object]] = {"quick": {}, "full": {}}
     for packet in flight_packets(simulate(scenario(duration_s=20, seed=5))):

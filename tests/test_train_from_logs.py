@@ -63,8 +63,10 @@ def test_a_model_from_healthy_logs_is_calibrated_to_them_and_replays(healthy_log
 
 @pytest.mark.parametrize(("args", "message"), [
     (["--from-logs"], "--from-logs needs the healthy logs"),
-    (["--from-logs", "x.tlog", "--paper"], "--paper, --baseline and --hw are for the simulator"),
+    (["--from-logs", "x.tlog", "--paper"], "--paper, --baseline, --lag-tolerant and --hw are for the simulator"),
+    (["--from-logs", "x.tlog", "--lag-tolerant"], "--lag-tolerant and --hw are for the simulator"),
     (["x.tlog"], "LOGS and --profile are for --from-logs"),
+    (["--paper", "--lag-tolerant"], "--lag-tolerant is for the product's classifier"),
 ])
 def test_train_options_that_do_not_go_together_are_one_line_usage_errors(args: list[str], message: str,
                                                                          tmp_path: Path) -> None:
