@@ -42,14 +42,14 @@ def check_lags(lags: tuple[float, ...]) -> tuple[float, ...]:
 def fit_imu_lag(stretches: list[Flight], lags: tuple[float, ...] = IMU_LAGS) -> float:
     """The lag of `lags` (ticks) at which the IMU's Euler rates best explain the attitude's tick-to-tick change on
     healthy stretches (least sum of squared one-step innovations): a vehicle's own, for `train --from-logs`."""
+    runs = [clean_run(s) for s in stretches]
+    dts = [float(np.median(np.diff(s.t))) if s.n > 1 else 0.0 for s in stretches]
+
     def energy(lag: float) -> float:
         total = 0.0
-        for s in stretches:
-            run = clean_run(s)
-            dt = float(np.median(np.diff(s.t))) if s.n > 1 else 0.0
-            step = run[1:] >= 2
+        for s, run, dt in zip(stretches, runs, dts, strict=True):
             e = np.diff(s.y[:, 1:], axis=0) - dt * delayed(s.gyro, run, lag)[1:]
-            total += float(np.sum(e[step] ** 2))
+            total += float(np.sum(e[run[1:] >= 2] ** 2))
         return total
     return float(min(lags, key=energy))
 
@@ -100,8 +100,7 @@ class LagTolerantGenerator:
         self._gens = [ResidualGenerator(model, features, compass_lag_s, gps_lag_s) for _ in self.lags]
         self._depth = int(max(self.lags)) + 2
         self._gyro: list[np.ndarray] = []
-        self._accel: list[np.ndarray] = []
-        self._run = 0
+        self._accel: list[np.ndarray] = []  # the IMU of the clean run's newest ticks (at most _depth)
 
     @property
     def need(self) -> int:
@@ -115,20 +114,20 @@ class LagTolerantGenerator:
 
     @property
     def run(self) -> int:
-        """Ticks of clean history up to the last one (0: the next starts afresh)."""
-        return self._run
+        """Ticks of clean history up to the last one (0: the next starts afresh); every lag's generator counts
+        the same, as each takes the same ticks."""
+        return self._gens[0].run
 
     @run.setter
     def run(self, value: int) -> None:
-        self._run = value
         for g in self._gens:
             g.run = value
 
     def update(self, tick: Tick) -> np.ndarray | None:
         """The raw feature vector at this tick, or None while there is not enough clean history."""
+        # (a tick ResidualGenerator refuses goes to every lag as it is: a delayed gyro must not make it clean)
         clean = bool(np.all(np.isfinite(tick.y)) and np.all(np.isfinite(tick.gyro)) and np.all(np.isfinite(tick.u)))
-        self._run = 0 if not clean else (1 if tick.reset or self._run == 0 else self._run + 1)
-        if self._run <= 1:
+        if not clean or tick.reset or self.run == 0:
             self._gyro.clear()
             self._accel.clear()
         if clean:
@@ -144,9 +143,10 @@ class LagTolerantGenerator:
         return combine(out)
 
     def _at(self, history: list[np.ndarray], lag: float) -> np.ndarray:
-        """The value `lag` ticks before the newest of the clean run's, as `delayed` takes it."""
+        """The value `lag` ticks before the newest of the clean run's, as `delayed` takes it (the history holds the
+        run's newest ticks, more than the largest lag reaches back)."""
         whole, frac = int(lag), lag - int(lag)
-        last, back = len(history) - 1, self._run - 1
+        last = back = len(history) - 1
         out = history[last - min(whole, back)]
         if frac:
             out = (1.0 - frac) * out + frac * history[last - min(whole + 1, back)]
