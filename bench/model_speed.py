@@ -4,6 +4,7 @@ Rows (per tick, best of --repeat over a 600 s noisy, windy flight at 10 Hz, comp
     features      the model's residual generator's update (HW + kinematic residuals, streaming; a lag-tolerant
                   model's, models/imu_lag.py, runs one generator per IMU lag)
     MLP           Bundle.scale + MLP.predict_proba_one
+    flight gate   FlightGate.apply (models/flight_gate.py), where the model records one
     decider       Decider.update
     pipeline      Pipeline.feed for every decoded message of the tick (aligner included)
 then `identify --sim-paper` and, with --train, a full `quadfdi train` on ONE worker process
@@ -23,6 +24,7 @@ from quadfdi.models.bundle import Bundle
 from quadfdi.models.dataset import Family, make_flight
 from quadfdi.models.decision import Decider
 from quadfdi.models.flight import Flight
+from quadfdi.models.flight_gate import FlightGate, recorded_flight_gate
 from quadfdi.models.identify import identify_sim_paper
 from quadfdi.models.pipeline import STEP_FEATURES, Pipeline
 from quadfdi.models.residuals import FEATURES
@@ -68,6 +70,11 @@ def main() -> None:
     rows.append(("MLP (scale + predict_proba_one)", per_tick(args.repeat, len(feats), lambda: [
         bundle.mlp.predict_proba_one(x) for x in scaled])))
     probas = [bundle.mlp.predict_proba_one(x) for x in scaled]
+    spec = recorded_flight_gate(bundle.info)
+    if spec is not None:
+        rows.append(("flight gate", per_tick(args.repeat, len(probas), lambda: [
+            g.apply(p, x, frozenset()) for g in [FlightGate(spec, bundle.features, bundle.hw.rate_hz)]
+            for p, x in zip(probas, scaled, strict=True)])))
     steps = [f[[FEATURES.index(name) for name in STEP_FEATURES]] for f in feats]  # as the pipeline passes them
     rows.append(("decider", per_tick(args.repeat, len(probas), lambda: [
         d.update(t.t, p, s) for d in [Decider(bundle.rule)] for t, p, s in zip(ticks, probas, steps, strict=False)])))

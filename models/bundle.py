@@ -28,6 +28,7 @@ from quadfdi.core.profile import save as save_profile
 from .classifier import MLP
 from .decision import DecisionRule
 from .errors import ModelFileError
+from .flight_gate import recorded_flight_gate
 from .hammerstein_wiener import HammersteinWiener
 from .imu_lag import check_lags
 from .residuals import FEATURES
@@ -158,6 +159,10 @@ class Bundle:
             check_lags(info.get("imu_lags", (0.0,)))
         except (TypeError, ValueError) as exc:
             raise ModelFileError(f"{path}: imu_lags: {exc}") from None
+        try:
+            recorded_flight_gate(info)
+        except ModelFileError as exc:
+            raise ModelFileError(f"{path}: {exc}") from None
         return cls(HammersteinWiener.load(folder / "hw.npz"), mlp, features, mean, std, rule, info, profile,
                    hashlib.sha256(text.encode()).hexdigest()[:16])
 

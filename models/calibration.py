@@ -17,13 +17,16 @@ fault's, not the vehicle's.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from quadfdi.core.names import OUTPUTS
 
-from .bundle import Bundle
 from .residuals import FEATURES
+
+if TYPE_CHECKING:  # (the bundle validates a model's flight gate, which takes this module's residual kinds)
+    from .bundle import Bundle
 
 #: The residual per output (z, roll, pitch, yaw) whose spread is watched: the accelerometer and gyro windows of
 #: about 2-3 s, what a fault in that output must stand out from (the shortest windows' spread is float32

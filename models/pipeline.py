@@ -37,6 +37,7 @@ from .calibration import (
     recorded_medians,
 )
 from .decision import Decider, DecisionRule, Event
+from .flight_gate import FlightGate, recorded_flight_gate
 from .imu_lag import LagTolerantGenerator
 from .residuals import BASE_FEATURES, FEATURES, HW_HORIZONS, ModelArrays, ResidualGenerator
 from .thrust_gate import ThrustGate, full_thrust
@@ -147,6 +148,7 @@ class VehicleState:
     model_autopilots: frozenset[int] | None = None  # the MAV_AUTOPILOTs the model is for; None: any
     gate: ThrustGate | None = None  # which ticks are in the air; None: all
     calibration: CalibrationWatch | None = None  # the live residual spread against training; None: not watched
+    flight_gate: FlightGate | None = None  # the flight's own evidence gate (models/flight_gate.py); None: none
 
     @property
     def last_t(self) -> float | None:
@@ -282,6 +284,7 @@ class Pipeline:
         self.autopilots = AUTOPILOTS[(bundle.profile or VehicleProfile()).autopilot]
         self._medians, self._gates = recorded_medians(bundle), recorded_gates(bundle)
         self._columns = channel_columns(bundle.features, recorded_evidence_kinds(bundle))
+        self._flight_gate = recorded_flight_gate(bundle.info) if bundle.mlp is not None else None
         profile = self.aligner.profile
         self._gate = (full_thrust(profile), profile.airborne_thrust) if profile.airborne_thrust > 0 else None
 
@@ -328,7 +331,9 @@ class Pipeline:
             state = self.vehicles[sysid] = VehicleState(
                 self.residual_generator(), Decider(self.rule, sysid), model_autopilots=self.autopilots,
                 gate=None if self._gate is None else ThrustGate(*self._gate),
-                calibration=None if self._medians is None else CalibrationWatch(self._medians, self.model.rate_hz))
+                calibration=None if self._medians is None else CalibrationWatch(self._medians, self.model.rate_hz),
+                flight_gate=None if self._flight_gate is None else
+                FlightGate(self._flight_gate, self.bundle.features, self.model.rate_hz))
         return state
 
     def residual_generator(self) -> ResidualGenerator | LagTolerantGenerator:
@@ -406,6 +411,8 @@ class Pipeline:
         if raw is None:
             residual = proba = None
             events = state.decider.update(tick.t, None)
+            if state.flight_gate is not None:  # the residuals start again: so does the gate's warm-up
+                state.flight_gate.restart()
         else:
             residual = raw[:4]
             state.classified += 1
@@ -420,6 +427,8 @@ class Pipeline:
                 proba = self.bundle.mlp.predict_proba_one(scaled)
                 if self._gates is not None:
                     proba = gate(proba, scaled, self._columns, self._gates)
+                if state.flight_gate is not None:
+                    proba = state.flight_gate.apply(proba, scaled, state.decider.active)
                 events = state.decider.update(tick.t, proba, raw[_STEP_INDEX])
         state.events.extend(events)
         return TickResult(state, tick, residual, proba, events)

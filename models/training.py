@@ -31,6 +31,7 @@ from .bundle import Bundle
 from .classifier import MLP
 from .dataset import FlightSpec, labels, training_suite
 from .flight import Flight
+from .flight_gate import DEFAULT_FLIGHT_GATE
 from .hammerstein_wiener import HammersteinWiener, fit_percent
 from .imu_lag import check_lags, lag_tolerant_features
 from .pool import flight_pool
@@ -144,6 +145,8 @@ def train(*, seed: int = 7, n_fault: int = 960, n_free: int = 240, baseline: boo
                               randomised_fraction=randomise)
     if imu_lags != (0.0,):
         report.bundle.info["imu_lags"] = list(imu_lags)
+    if not baseline:  # (the paper's classifier takes the HW residuals alone: there is nothing kinematic to gate)
+        report.bundle.info["flight_gate"] = DEFAULT_FLIGHT_GATE.to_dict()
     return report
 
 

@@ -53,6 +53,22 @@ def two_free_ports() -> int:
     raise RuntimeError("no two consecutive free UDP ports")
 
 
+@pytest.fixture
+def ungated_default(tmp_path: Path) -> Path:
+    """The committed default without its flight gate (models/flight_gate.py): the model that recorded the old
+    logs under tests/data, whose events come in the first seconds a gate holds back."""
+    import shutil
+
+    from quadfdi.models.bundle import DEFAULT_DIR
+
+    folder = tmp_path / "ungated-default"
+    shutil.copytree(DEFAULT_DIR, folder)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    del manifest["flight_gate"]
+    (folder / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return folder
+
+
 @pytest.fixture(scope="session")
 def calm_model():
     """A Hammerstein-Wiener model, quickly fitted on a calm simulated minute, packed for the residual kernels."""

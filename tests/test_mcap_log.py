@@ -507,16 +507,18 @@ def test_indexes_statistics_and_summary_are_those_of_the_records(tmp_path: Path)
     assert (stats.message_start_time, stats.message_end_time) == (min(in_order), max(in_order))
 
 
-def test_a_log_of_the_old_json_layout_still_replays_to_its_own_events(tmp_path: Path) -> None:
+def test_a_log_of_the_old_json_layout_still_replays_to_its_own_events(tmp_path: Path, ungated_default: Path) -> None:
     """tests/data/old-json-layout.mcap was written by the code before issue 13 (/mavlink/<MSG> as JSON; see
-    tests/test_plot.py): `quadfdi replay` of it gives the event its run logged."""
+    tests/test_plot.py): `quadfdi replay` of it with the model it ran (the default before its flight gate) gives
+    the event its run logged."""
     from click.testing import CliRunner
 
     from quadfdi.daemon.cli import main
 
     old = Path(__file__).parent / "data" / "old-json-layout.mcap"
     logged = [json.loads(m.data)["message"] for c, m in read_mcap(old) if c.topic == ALERTS_TOPIC]
-    result = CliRunner().invoke(main, ["replay", str(old), "--events", str(tmp_path / "e.jsonl"), "--json"])
+    result = CliRunner().invoke(main, ["replay", str(old), "--model", str(ungated_default), "--events",
+                                       str(tmp_path / "e.jsonl"), "--json"])
     assert result.exit_code == 0, result.output
     (event,) = [json.loads(line) for line in (tmp_path / "e.jsonl").read_text().splitlines()]
     assert (event["event"], event["fault"], event["t"]) == ("fault_detected", "roll", 9.4)

@@ -1,8 +1,8 @@
 """The default model under noise unlike the example's (issue 12's "Why"): fault-free 120 s `sines`
 flights in calm air, as `quadfdi sim --reference sines --duration 120 --noise ...` flies them.
-Equal angle noise of 0.003 or 0.006 rad raises no alarm. The three other cases still do with the
-committed default, trained on the example's noise: they are the expected failure (strict, so that a
-default that passes them must drop the mark)."""
+Equal angle noise of 0.003 or 0.006 rad raises no alarm; the three other cases raised 19 with the
+committed default, trained on the example's noise, until its flight gate (models/flight_gate.py), which
+holds each class to what the flight itself has shown: none now."""
 
 from __future__ import annotations
 
@@ -13,13 +13,10 @@ from quadfdi.models.detector import resolve
 from quadfdi.models.evaluate import run_flight
 from quadfdi.sim.scenario import build_scenario
 
-NOT_YET = pytest.mark.xfail(strict=True, reason="the committed default raises false alarms under this noise "
-                                                "(issue 12; docs/RESULTS.md section 3)")
 CASES = [
-    pytest.param({"z": 0.01, "roll": 0.003, "pitch": 0.0, "yaw": 0.0}, id="roll 0.003, pitch and yaw noiseless",
-                 marks=NOT_YET),
-    pytest.param({"z": 0.01, "roll": 0.001, "pitch": 0.001, "yaw": 0.001}, id="angles 0.001", marks=NOT_YET),
-    pytest.param({"z": 0.03, "roll": 0.003, "pitch": 0.003, "yaw": 0.003}, id="altitude 0.03", marks=NOT_YET),
+    pytest.param({"z": 0.01, "roll": 0.003, "pitch": 0.0, "yaw": 0.0}, id="roll 0.003, pitch and yaw noiseless"),
+    pytest.param({"z": 0.01, "roll": 0.001, "pitch": 0.001, "yaw": 0.001}, id="angles 0.001"),
+    pytest.param({"z": 0.03, "roll": 0.003, "pitch": 0.003, "yaw": 0.003}, id="altitude 0.03"),
     pytest.param({"z": 0.01, "roll": 0.003, "pitch": 0.003, "yaw": 0.003}, id="equal angles 0.003"),
     pytest.param({"z": 0.01, "roll": 0.006, "pitch": 0.006, "yaw": 0.006}, id="equal angles 0.006"),
 ]

@@ -449,7 +449,7 @@ def test_model_and_profile_options_replay_even_a_run_log(demo_tlog: Path, tmp_pa
     assert not (tmp_path / "x.png").exists()
 
 
-def test_a_run_log_of_the_old_json_layout_still_plots_and_replays(tmp_path: Path) -> None:
+def test_a_run_log_of_the_old_json_layout_still_plots_and_replays(tmp_path: Path, ungated_default: Path) -> None:
     from mcap.reader import make_reader
 
     with open(OLD_LAYOUT, "rb") as fh:  # the fixture is what it says: /mavlink/<MSG> in JSON
@@ -461,6 +461,7 @@ def test_a_run_log_of_the_old_json_layout_still_plots_and_replays(tmp_path: Path
     logged = load_run(OLD_LAYOUT)[1]
     (alert,) = logged.alerts
     assert alert.text.startswith("FDI: roll sensor fault") and alert.t == pytest.approx(9.4)
-    assert _runs_equal(plot_module.replay_run(OLD_LAYOUT, {})[1], logged)  # its /mavlink/raw replays the same
+    # its /mavlink/raw replays the same with the model it ran (the default before its flight gate)
+    assert _runs_equal(plot_module.replay_run(OLD_LAYOUT, {"model": str(ungated_default)})[1], logged)
     raw = sum(1 for c, _ in read_mcap(OLD_LAYOUT) if c.topic == "/mavlink/raw")
     assert raw == 808

@@ -13,6 +13,7 @@ import pytest
 
 from quadfdi.models.bundle import Bundle
 from quadfdi.models.calibration import CALIBRATION_FEATURES, EVIDENCE_KINDS, recorded_gates, recorded_medians
+from quadfdi.models.flight_gate import DEFAULT_FLIGHT_GATE, recorded_flight_gate
 from quadfdi.models.pipeline import Pipeline
 from quadfdi.models.training import train
 
@@ -30,6 +31,7 @@ def test_a_simulator_model_is_stamped_from_its_own_training_flights(tmp_path: Pa
     weights = {name: (model / name).read_bytes() for name in ("hw.npz", "mlp.npz", "norm.npz")}
     before = Bundle.load(model)
     assert recorded_gates(before) is None and recorded_medians(before) is None
+    assert recorded_flight_gate(before.info) == DEFAULT_FLIGHT_GATE  # as every model `quadfdi train` writes
     run = _stamp(model, "--verify")
     assert run.returncode == 0, run.stderr
     assert "data_hash matches" in run.stdout
