@@ -66,10 +66,10 @@ class FlightGateSpec:
         return cls(tuple(float(factors[o]) for o in OUTPUTS), *(float(v) for v in values.values()))
 
 
-#: The gate of the models `quadfdi train` writes (and of the committed default): chosen on the suites `shift-dev`
-#: (conditions unlike the example) and `heldout` (the example's), docs/RESULTS.md 3. z is held to its maximum
-#: itself times 0.8 (a 5 cm altimeter step stands barely out of the example's own altitude spread); the angles to
-#: 1.5x theirs (an instantaneous gyro sample wanders that much and more).
+#: The gate of the models `quadfdi train` writes (and of the committed default), chosen on the suites `shift-dev`
+#: (conditions unlike the example) and `heldout` (the example's), docs/RESULTS.md 3: z counts from 0.8x its
+#: maximum (a 5 cm altimeter step stands barely out of the example's own altitude spread), the angles from 1.5x
+#: (what an instantaneous gyro sample makes them wander by, seen once, comes again).
 DEFAULT_FLIGHT_GATE = FlightGateSpec((0.8, 1.5, 1.5, 1.5))
 
 
