@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
@@ -57,7 +57,7 @@ class FlightGateSpec:
         factors = d.get("factors")
         if not isinstance(factors, Mapping) or set(factors) != set(OUTPUTS):
             raise ModelFileError(f"{where}.factors: must give one factor for each of {', '.join(OUTPUTS)}")
-        values = {k: d.get(k, getattr(cls, k)) for k in ("exclude_s", "warmup_s", "window_s")}
+        values = {f.name: d.get(f.name, f.default) for f in fields(cls) if f.name != "factors"}
         for name, v in (*((f"factors.{o}", factors[o]) for o in OUTPUTS), *values.items()):
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
                 raise ModelFileError(f"{where}.{name}: must be a number >= 0, not {v!r}")

@@ -88,6 +88,8 @@ def test_an_output_without_kinematic_residuals_is_only_held_by_the_warm_up() -> 
 def test_the_manifest_form_round_trips() -> None:
     assert FlightGateSpec.from_dict(json.loads(json.dumps(SPEC.to_dict()))) == SPEC
     assert recorded_flight_gate({}) is None
+    # what a record leaves out takes the default
+    assert FlightGateSpec.from_dict({"factors": SPEC.to_dict()["factors"]}) == FlightGateSpec(SPEC.factors)
     assert recorded_flight_gate({"flight_gate": DEFAULT_FLIGHT_GATE.to_dict()}) == DEFAULT_FLIGHT_GATE
 
 
