@@ -50,19 +50,19 @@ class FlightGateSpec:
         return d
 
     @classmethod
-    def from_dict(cls, d: object, where: str = "flight_gate") -> FlightGateSpec:
+    def from_dict(cls, d: object) -> FlightGateSpec:
         """The settings from their manifest form; ModelFileError naming what is wrong."""
         if not isinstance(d, Mapping) or set(d) - {"factors", "exclude_s", "warmup_s", "window_s"}:
-            raise ModelFileError(f"{where}: must be an object of factors, exclude_s, warmup_s and window_s")
+            raise ModelFileError("flight_gate: must be an object of factors, exclude_s, warmup_s and window_s")
         factors = d.get("factors")
         if not isinstance(factors, Mapping) or set(factors) != set(OUTPUTS):
-            raise ModelFileError(f"{where}.factors: must give one factor for each of {', '.join(OUTPUTS)}")
+            raise ModelFileError(f"flight_gate.factors: must give one factor for each of {', '.join(OUTPUTS)}")
         values = {f.name: d.get(f.name, f.default) for f in fields(cls) if f.name != "factors"}
         for name, v in (*((f"factors.{o}", factors[o]) for o in OUTPUTS), *values.items()):
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
-                raise ModelFileError(f"{where}.{name}: must be a number >= 0, not {v!r}")
+                raise ModelFileError(f"flight_gate.{name}: must be a number >= 0, not {v!r}")
         if values["window_s"] <= values["exclude_s"]:
-            raise ModelFileError(f"{where}.window_s: must exceed exclude_s ({values['exclude_s']:g} s)")
+            raise ModelFileError(f"flight_gate.window_s: must exceed exclude_s ({values['exclude_s']:g} s)")
         return cls(tuple(float(factors[o]) for o in OUTPUTS), *(float(v) for v in values.values()))
 
 
@@ -90,7 +90,7 @@ class FlightGate:
         self.exclude = max(0, round(spec.exclude_s * rate_hz))
         self.need = self.exclude + max(1, round(spec.warmup_s * rate_hz))
         self.window = max(1, round(spec.window_s * rate_hz))
-        self.pending: deque[np.ndarray] = deque()  # the latest `exclude` ticks' largest residuals
+        self.pending: deque[list[float]] = deque()  # the latest `exclude` ticks' largest residuals
         # per output: (tick, value) pairs of decreasing value, the sliding window's maximum first
         self.maxima: list[deque[tuple[int, float]]] = [deque() for _ in OUTPUTS]
         self.tick = 0  # ticks taken into the maxima
@@ -104,7 +104,7 @@ class FlightGate:
     def apply(self, proba: np.ndarray, scaled: np.ndarray, latched: frozenset[str]) -> np.ndarray:
         """The tick's class probabilities with each class that is no evidence moved to the healthy class; then
         the tick is taken in."""
-        largest = np.array([np.max(np.abs(scaled[c])) if c.size else math.inf for c in self.columns])
+        largest = [float(np.max(np.abs(scaled[c]))) if c.size else math.inf for c in self.columns]
         out = proba.copy()
         warm = self.run >= self.need
         for j, maxima in enumerate(self.maxima):
@@ -119,10 +119,10 @@ class FlightGate:
             self._take(self.pending.popleft())
         return out
 
-    def _take(self, largest: np.ndarray) -> None:
+    def _take(self, largest: list[float]) -> None:
         """One tick's largest residuals into the sliding maxima."""
         self.tick += 1
-        for maxima, v in zip(self.maxima, largest.tolist(), strict=True):
+        for maxima, v in zip(self.maxima, largest, strict=True):
             while maxima and maxima[-1][1] <= v:
                 maxima.pop()
             maxima.append((self.tick, v))
